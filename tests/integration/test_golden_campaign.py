@@ -97,6 +97,10 @@ def _store_records(out: Path) -> list[Any]:
         return store.records()
 
 
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
 def differences(expected: Any, actual: Any, where: str = "") -> list[str]:
     """Where ``actual`` departs from ``expected``: floats beyond 1e-9, anything else not equal."""
     if isinstance(expected, dict) and isinstance(actual, dict):
@@ -111,9 +115,7 @@ def differences(expected: Any, actual: Any, where: str = "") -> list[str]:
             return [f"{where}: length {len(actual)}, expected {len(expected)}"]
         return [d for i, (e, a) in enumerate(zip(expected, actual, strict=True))
                 for d in differences(e, a, f"{where}[{i}]")]
-    numbers = (int, float)
-    if (isinstance(expected, float) or isinstance(actual, float)) and not isinstance(expected, bool) \
-            and not isinstance(actual, bool) and isinstance(expected, numbers) and isinstance(actual, numbers):
+    if _is_number(expected) and _is_number(actual) and float in (type(expected), type(actual)):
         if math.isclose(expected, actual, rel_tol=TOLERANCE, abs_tol=TOLERANCE):
             return []
         return [f"{where}: {actual!r}, expected {expected!r}"]
