@@ -163,7 +163,8 @@ class RefineConfig:
 
 @dataclass(frozen=True)
 class TrackConfig:
-    """Single-target Kalman filter with gated nearest-neighbour association."""
+    """Single-target Kalman filter with gated nearest-neighbour association (``tracker = "paper"``), or
+    the multi-target tracker (``tracker = "multi"``) built from the same filter, carry and gate."""
 
     sigma_q: float = 3.0
     sigma_r: float = 5.0
@@ -173,8 +174,26 @@ class TrackConfig:
     max_steps: int = 30
     carry_velocity: bool = True
     update_at_start: bool = False
+    # The system under test: "paper" (the single-target tracker above) or "multi" (wamival.track.multi:
+    # global nearest neighbour over every track, M-of-N confirmation, deletion). Keys below: multi only.
+    tracker: str = "paper"
+    multi_gate: float = 2.0
+    init_velocity_std: float = 15.0
+    confirm_hits: int = 3
+    confirm_window: int = 4
+    delete_misses: int = 4
+    hold_distance_px: float = 10.0
 
     def __post_init__(self) -> None:
+        _require(self.tracker in ("paper", "multi"), "track.tracker", "must be paper or multi")
+        _require(self.multi_gate > 0, "track.multi_gate", "must be > 0 (a Mahalanobis distance)")
+        _require(self.init_velocity_std > 0, "track.init_velocity_std", "must be > 0 (pixels per frame)")
+        _require(self.confirm_hits >= 2, "track.confirm_hits",
+                 "(M of M-of-N) must be >= 2: a track is confirmed by detections after its first")
+        _require(self.confirm_window >= self.confirm_hits, "track.confirm_window",
+                 "(N of M-of-N) must be >= track.confirm_hits")
+        _require(self.delete_misses >= 1, "track.delete_misses", "must be >= 1 (consecutive missed frames)")
+        _require(self.hold_distance_px > 0, "track.hold_distance_px", "must be > 0")
         _require(self.sigma_q > 0, "track.sigma_q", "must be > 0")
         _require(self.sigma_r > 0, "track.sigma_r", "must be > 0")
         _require(self.gate > 0, "track.gate", "(g) must be > 0")

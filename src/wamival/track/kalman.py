@@ -248,3 +248,90 @@ class KalmanFilter:
     def mahalanobis(self, z: np.ndarray) -> float:
         """Mahalanobis distance of ``z`` (2,) from the predicted measurement."""
         return mahalanobis(self.mean, self.cov, z, H=self.H, R=self.R)
+
+
+# Batched forms over K states at once, for the multi-target tracker. Each equals the single-state
+# function of the same name applied to every state (tests/unit/track/test_kalman.py checks it).
+
+
+def predict_states(
+    means: np.ndarray, covs: np.ndarray, *, F: np.ndarray, Q: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`predict` of K states: ``means`` (K, 4) and ``covs`` (K, 4, 4) -> the same shapes."""
+    p = F @ covs @ F.T + Q
+    return means @ F.T, 0.5 * (p + p.transpose(0, 2, 1))
+
+
+def innovation_covariances(covs: np.ndarray, *, R: np.ndarray) -> np.ndarray:
+    """``S = H P H^T + R`` of shape (K, 2, 2) for K position-measured states (``H = [I 0]``)."""
+    s = covs[:, :2, :2] + R
+    return 0.5 * (s + s.transpose(0, 2, 1))
+
+
+def inverse_2x2(s: np.ndarray) -> np.ndarray:
+    """The inverses of K symmetric 2x2 matrices ``s`` (K, 2, 2), in closed form."""
+    det = s[:, 0, 0] * s[:, 1, 1] - s[:, 0, 1] * s[:, 1, 0]
+    inv = np.empty_like(s)
+    inv[:, 0, 0] = s[:, 1, 1] / det
+    inv[:, 1, 1] = s[:, 0, 0] / det
+    inv[:, 0, 1] = -s[:, 0, 1] / det
+    inv[:, 1, 0] = -s[:, 1, 0] / det
+    return inv
+
+
+def update_states(
+    means: np.ndarray, covs: np.ndarray, zs: np.ndarray, *, R: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`update` (Joseph form, symmetrised) of K states, each with its measurement.
+
+    ``means`` (K, 4), ``covs`` (K, 4, 4), ``zs`` (K, 2) positions; ``H = [I 0]`` and ``R`` (2, 2) as in
+    :func:`measurement_model`. Returns means (K, 4) and covariances (K, 4, 4), float64.
+    """
+    s_inv = inverse_2x2(innovation_covariances(covs, R=R))
+    gain = covs[:, :, :2] @ s_inv  # K = P H^T S^-1
+    y = zs - means[:, :2]
+    a = np.broadcast_to(np.eye(4), covs.shape).copy()
+    a[:, :, :2] -= gain
+    p = a @ covs @ a.transpose(0, 2, 1) + gain @ R @ gain.transpose(0, 2, 1)
+    return means + np.einsum("kij,kj->ki", gain, y), 0.5 * (p + p.transpose(0, 2, 1))
+
+
+def carry_states(
+    means: np.ndarray, covs: np.ndarray, cur_from_prev: np.ndarray, *, carry_velocity: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`carry_state` of K states ``means`` (K, 4), ``covs`` (K, 4, 4) through one homography.
+
+    Raises
+    ------
+    ValueError
+        When the homography is singular, or maps a position to infinity (naming the first such one).
+    """
+    h = check_homography(cur_from_prev, "cur_from_prev")
+    pos, vel = means[:, :2], means[:, 2:]
+    u = pos @ h[:2, :2].T + h[:2, 2]
+    w = pos @ h[2, :2] + h[2, 2]
+    bad = np.flatnonzero(w * np.sign(h[2, 2] or 1.0) <= 0)
+    if bad.size:
+        raise ValueError(
+            f"cur_from_prev maps the track position {pos[bad[0]].tolist()} to infinity or behind the "
+            f"camera (w = {w[bad[0]]:.3g}); the homography does not fit this frame pair"
+        )
+    # J_ik = (h_ik w - u_i h_2k) / w^2
+    jac = (h[None, :2, :2] * w[:, None, None] - u[:, :, None] * h[None, 2, None, :2]) / (w**2)[:, None, None]
+    g = np.zeros((len(means), 4, 4))
+    g[:, :2, :2] = jac
+    if carry_velocity:
+        new_vel = np.einsum("kij,kj->ki", jac, vel)
+        a = vel @ h[:2, :2].T
+        b = vel @ h[2, :2]
+        w2, w3 = (w**2)[:, None, None], (w**3)[:, None, None]
+        g[:, 2:, :2] = (
+            (-a[:, :, None] * h[None, 2, None, :2] - b[:, None, None] * h[None, :2, :2]) / w2
+            + 2 * b[:, None, None] * u[:, :, None] * h[None, 2, None, :2] / w3
+        )
+        g[:, 2:, 2:] = jac
+    else:
+        new_vel = vel.copy()
+        g[:, 2:, 2:] = np.eye(2)
+    p = g @ covs @ g.transpose(0, 2, 1)
+    return np.hstack([u / w[:, None], new_vel]), 0.5 * (p + p.transpose(0, 2, 1))

@@ -1,0 +1,465 @@
+"""The multi-target tracker: every detection of every frame, global association, track management.
+
+The filter, the camera-motion carry, the gate and the Joseph-form update are the paper tracker's
+(:mod:`wamival.track.kalman`, here in their batched forms over all tracks at once). Per frame t:
+
+1. **Carry and predict** every live track: its state of frame t-1 is carried into frame t through
+   ``cur_from_prev`` (identity when the frame has none) and predicted one frame (F, Q).
+2. **Global nearest neighbour, confirmed tracks first.** The cost of pairing track i with detection j
+   is the Mahalanobis distance ``d_ij`` under the innovation covariance ``S_i = H P_i H^T + R``; a pair
+   is allowed when ``d_ij <= track.multi_gate``, and leaving a track unassigned costs the gate. The
+   assignment minimising the total cost is found exactly (:func:`scipy.optimize.linear_sum_assignment`)
+   on each connected component of the gate graph, so that a neighbour is claimed by its own track.
+   Candidates come from a k-d tree over the detections, queried with the radius
+   ``gate * sqrt(lambda_max(S_i))`` that bounds each track's gate ellipse.
+3. **Tentative tracks** are then associated the same way with the detections the confirmed tracks
+   left; a detection nobody took **starts a tentative track** at its position, velocity zero with
+   standard deviation ``track.init_velocity_std`` (px/frame) and position covariance R, so that its
+   velocity comes from the detections that follow (Kalman updates from a wide prior: after two
+   detections about their difference).
+4. **Updates:** an assigned track takes the Joseph-form update, an unassigned one coasts (keeps the
+   prediction).
+5. **Management.** A tentative track is *confirmed* once it holds ``confirm_hits`` (M) detections, its
+   first included; it is *deleted* when it has missed more than N - M of its frames (N =
+   ``confirm_window``), i.e. when it can no longer show M detections in its first N frames. A confirmed
+   track is deleted after ``delete_misses`` consecutive frames without a detection, or when
+   ``trace(P) > track.trace_limit`` (the paper's halt). A deleted track's last state is the frame it was
+   deleted in.
+
+The order (confirmed tracks, then tentative ones, then births; deletion of confirmed tracks before the
+new confirmations) is the one of Stone Soup's ``MultiTargetTracker`` with a ``MultiMeasurementInitiator``;
+tests/unit/track/test_multi_stonesoup.py builds that tracker from Stone Soup components and checks the
+same tracks to 1e-6 px. Differences, by construction of measure zero: a detection exactly at the gate
+is allowed here (``<=``, as in the paper tracker) and not in Stone Soup (``<``); exact ties between two
+assignments of equal total cost may be broken differently.
+
+Track ids are 1, 2, ... in order of birth (within a frame, in detection order). The tracker is a class
+because its state lives across frames; :meth:`MultiTargetTracker.snapshot` and ``restore`` let a
+replay rerun only the frames after a perturbation.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from wamival.config import TrackConfig
+from wamival.track.kalman import (
+    carry_states,
+    constant_velocity_model,
+    innovation_covariances,
+    inverse_2x2,
+    measurement_model,
+    predict_states,
+    update_states,
+)
+from wamival.track.tracker import Track, TrackStep
+from wamival.types import FrameDetections
+
+
+@dataclass(frozen=True, eq=False)
+class FrameTracks:
+    """The tracks alive in one frame after its update: K rows, one per track.
+
+    Attributes
+    ----------
+    frame : int
+    ids : ndarray of shape (K,), int64
+    mean, predicted_mean : ndarray of shape (K, 4), float64
+        Posterior and predicted (carried + predicted) state ``[x, y, vx, vy]`` in pixels of ``frame``;
+        a track born on this frame has its initial state in both.
+    covariance, predicted_covariance : ndarray of shape (K, 4, 4), float64
+    detection_index : ndarray of shape (K,), int64
+        Index of the assigned detection in ``FrameDetections.detections``; -1 when coasted.
+    distance : ndarray of shape (K,), float64
+        Mahalanobis distance of the assigned detection; ``inf`` when coasted, 0 on the birth frame.
+    confirmed : ndarray of shape (K,), bool
+        Status after this frame.
+    deleted : ndarray of shape (K,), bool
+        The track was deleted on this frame: this is its last state.
+    born : ndarray of shape (K,), bool
+        The track was started on this frame.
+    homography_missing : bool
+        The frame had no homography; the tracks were carried by the identity.
+    """
+
+    frame: int
+    ids: np.ndarray
+    mean: np.ndarray
+    covariance: np.ndarray
+    predicted_mean: np.ndarray
+    predicted_covariance: np.ndarray
+    detection_index: np.ndarray
+    distance: np.ndarray
+    confirmed: np.ndarray
+    deleted: np.ndarray
+    born: np.ndarray
+    homography_missing: bool = False
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+
+@dataclass
+class _State:
+    """The tracker's state between frames (live tracks only)."""
+
+    ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    mean: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    cov: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
+    confirmed: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    hits: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    misses: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    run_misses: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    next_id: int = 1
+    frame: int | None = None
+
+    def copy(self) -> _State:
+        return _State(
+            self.ids.copy(), self.mean.copy(), self.cov.copy(), self.confirmed.copy(), self.hits.copy(),
+            self.misses.copy(), self.run_misses.copy(), self.next_id, self.frame,
+        )
+
+
+def gate_pairs(
+    pred_mean: np.ndarray, pred_cov: np.ndarray, detections_xy: np.ndarray, *, R: np.ndarray, gate: float,
+    tree: cKDTree | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every (track, detection) pair within the gate, with its Mahalanobis distance.
+
+    Parameters
+    ----------
+    pred_mean : ndarray of shape (K, 4)
+    pred_cov : ndarray of shape (K, 4, 4)
+    detections_xy : ndarray of shape (D, 2)
+        Positions (x = column, y = row) in pixels.
+    R : ndarray of shape (2, 2)
+    gate : float
+        Keep the pairs with ``d <= gate``.
+    tree : cKDTree, optional
+        A k-d tree over ``detections_xy`` (built when not given).
+
+    Returns
+    -------
+    rows, cols : ndarray of shape (P,), int64
+        Track and detection index of each pair, sorted by track then detection.
+    distance : ndarray of shape (P,), float64
+    """
+    empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
+    if len(pred_mean) == 0 or len(detections_xy) == 0:
+        return empty
+    s = innovation_covariances(pred_cov, R=R)
+    half_trace = 0.5 * (s[:, 0, 0] + s[:, 1, 1])
+    spread = np.sqrt(0.25 * (s[:, 0, 0] - s[:, 1, 1]) ** 2 + s[:, 0, 1] ** 2)
+    radius = gate * np.sqrt(half_trace + spread) * (1 + 1e-9) + 1e-9
+    tree = tree if tree is not None else cKDTree(detections_xy)
+    found = tree.query_ball_point(pred_mean[:, :2], radius, return_sorted=True)
+    lengths = np.fromiter((len(f) for f in found), np.int64, len(found))
+    if lengths.sum() == 0:
+        return empty
+    rows = np.repeat(np.arange(len(pred_mean)), lengths)
+    cols = np.fromiter((j for f in found for j in f), np.int64, int(lengths.sum()))
+    y = detections_xy[cols] - pred_mean[rows, :2]
+    s_inv = inverse_2x2(s)[rows]
+    d = np.sqrt(np.einsum("pi,pij,pj->p", y, s_inv, y))
+    keep = d <= gate
+    return rows[keep], cols[keep], d[keep]
+
+
+def assign(
+    rows: np.ndarray, cols: np.ndarray, distance: np.ndarray, *, n_tracks: int, n_detections: int, gate: float
+) -> np.ndarray:
+    """Global nearest neighbour: the assignment of least total cost over the gated pairs.
+
+    A pair costs its distance, an unassigned track costs ``gate``; equivalently each assigned pair
+    gains ``gate - distance``. Solved exactly per connected component of the gate graph.
+
+    Returns
+    -------
+    ndarray of shape (n_tracks,), int64
+        The detection assigned to each track, -1 for none.
+    """
+    out = np.full(n_tracks, -1, np.int64)
+    if len(rows) == 0:
+        return out
+    graph = coo_matrix(
+        (np.ones(len(rows)), (rows, n_tracks + cols)), shape=(n_tracks + n_detections,) * 2
+    )
+    _, label = connected_components(graph, directed=False)
+    comp = label[rows]
+    order = np.argsort(comp, kind="stable")
+    comp_sorted = comp[order]
+    starts = np.flatnonzero(np.r_[True, comp_sorted[1:] != comp_sorted[:-1]])
+    ends = np.r_[starts[1:], len(order)]
+    tracks_in = np.bincount(label[:n_tracks], minlength=label.max() + 1)
+    dets_in = np.bincount(label[n_tracks:], minlength=label.max() + 1)
+    # one track or one detection: the nearest pair wins (vectorised); else a dense assignment
+    simple = (tracks_in[comp_sorted[starts]] == 1) | (dets_in[comp_sorted[starts]] == 1)
+    cost = distance[order]
+    best = np.minimum.reduceat(cost, starts)
+    is_best = cost == np.repeat(best, ends - starts)
+    first_best = np.flatnonzero(is_best & np.repeat(simple, ends - starts))
+    if first_best.size:
+        # the first best pair of each simple component (pairs are sorted by track, then detection)
+        component = np.searchsorted(starts, first_best, side="right")
+        first_best = first_best[np.r_[True, component[1:] != component[:-1]]]
+        out[rows[order][first_best]] = cols[order][first_best]
+    for a, b in zip(starts[~simple], ends[~simple], strict=True):
+        r, c, d = rows[order][a:b], cols[order][a:b], cost[a:b]
+        tr, ti = np.unique(r, return_inverse=True)
+        dc, di = np.unique(c, return_inverse=True)
+        gain = np.zeros((len(tr), len(dc)))
+        gain[ti, di] = gate - d
+        ri, ci = linear_sum_assignment(gain, maximize=True)
+        ok = gain[ri, ci] > 0
+        out[tr[ri[ok]]] = dc[ci[ok]]
+    return out
+
+
+class MultiTargetTracker:
+    """The multi-target tracker; :meth:`step` takes one frame's detections after another.
+
+    Parameters
+    ----------
+    config : TrackConfig, optional
+        ``sigma_q``, ``sigma_r``, ``carry_velocity``, ``trace_limit`` as the paper tracker; the
+        ``multi_gate``, ``init_velocity_std``, ``confirm_hits``, ``confirm_window`` and
+        ``delete_misses`` keys of the multi-target tracker (module docstring).
+    """
+
+    def __init__(self, config: TrackConfig | None = None) -> None:
+        self.config = config or TrackConfig()
+        self.F, self.Q = constant_velocity_model(1.0, self.config.sigma_q)
+        _, self.R = measurement_model(self.config.sigma_r)
+        self._state = _State()
+
+    def snapshot(self) -> _State:
+        """A copy of the state after the last frame (for :meth:`restore`)."""
+        return self._state.copy()
+
+    def restore(self, state: _State) -> None:
+        """Continue from a state taken by :meth:`snapshot`."""
+        self._state = state.copy()
+
+    @property
+    def frame(self) -> int | None:
+        """The last frame stepped, None before the first."""
+        return self._state.frame
+
+    def step(self, frame_detections: FrameDetections) -> FrameTracks:
+        """Track one frame: carry, predict, associate, update, manage, start new tracks.
+
+        Raises
+        ------
+        ValueError
+            When the frame does not follow the last one, or its homography is singular or maps a
+            track to infinity.
+        """
+        cfg, st = self.config, self._state
+        fd = frame_detections
+        if st.frame is not None and fd.frame != st.frame + 1:
+            raise ValueError(
+                f"frames out of order: frame {fd.frame} after frame {st.frame}; give the detections "
+                "of consecutive frames in order"
+            )
+        xy = fd.xy.reshape(-1, 2).astype(np.float64)
+        n_det = len(xy)
+        missing = fd.cur_from_prev is None
+        mean, cov = st.mean, st.cov
+        if len(mean) and not missing:
+            try:
+                mean, cov = carry_states(mean, cov, fd.cur_from_prev, carry_velocity=cfg.carry_velocity)
+            except ValueError as exc:
+                raise ValueError(
+                    f"frame {fd.frame}: {exc}; fix the registration of this frame or drop its homography"
+                ) from None
+        pred_mean, pred_cov = predict_states(mean, cov, F=self.F, Q=self.Q)
+
+        assigned = np.full(len(pred_mean), -1, np.int64)
+        distance = np.full(len(pred_mean), np.inf)
+        free = np.ones(n_det, bool)
+        tree = cKDTree(xy) if n_det else None
+        for group in (st.confirmed, ~st.confirmed):
+            idx = np.flatnonzero(group)
+            if not len(idx) or not free.any():
+                continue
+            rows, cols, d = gate_pairs(pred_mean[idx], pred_cov[idx], xy, R=self.R, gate=cfg.multi_gate,
+                                       tree=tree)
+            ok = free[cols]
+            rows, cols, d = rows[ok], cols[ok], d[ok]
+            got = assign(rows, cols, d, n_tracks=len(idx), n_detections=n_det, gate=cfg.multi_gate)
+            hit = got >= 0
+            assigned[idx[hit]] = got[hit]
+            free[got[hit]] = False
+            if hit.any():
+                pair = rows * n_det + cols
+                wanted = np.flatnonzero(hit) * n_det + got[hit]
+                distance[idx[hit]] = d[np.searchsorted(pair, wanted)]
+
+        post_mean, post_cov = pred_mean.copy(), pred_cov.copy()
+        hit = assigned >= 0
+        if hit.any():
+            post_mean[hit], post_cov[hit] = update_states(pred_mean[hit], pred_cov[hit], xy[assigned[hit]],
+                                                          R=self.R)
+        hits = st.hits + hit
+        misses = st.misses + ~hit
+        run_misses = np.where(hit, 0, st.run_misses + 1)
+        trace = np.trace(post_cov, axis1=1, axis2=2)
+        was_confirmed = st.confirmed
+        deleted = np.where(
+            was_confirmed,
+            (run_misses >= cfg.delete_misses) | (trace > cfg.trace_limit),
+            (hits < cfg.confirm_hits) & (misses > cfg.confirm_window - cfg.confirm_hits),
+        )
+        confirmed = was_confirmed | (hits >= cfg.confirm_hits)
+
+        new = np.flatnonzero(free)
+        n_new = len(new)
+        new_mean = np.zeros((n_new, 4))
+        new_mean[:, :2] = xy[new]
+        new_cov = np.zeros((n_new, 4, 4))
+        new_cov[:, :2, :2] = self.R
+        new_cov[:, 2, 2] = new_cov[:, 3, 3] = cfg.init_velocity_std**2
+        new_ids = np.arange(st.next_id, st.next_id + n_new, dtype=np.int64)
+
+        def cat(old: np.ndarray, add: np.ndarray) -> np.ndarray:
+            return np.concatenate([old, add])
+
+        record = FrameTracks(
+            frame=fd.frame,
+            ids=cat(st.ids, new_ids),
+            mean=cat(post_mean, new_mean),
+            covariance=cat(post_cov, new_cov),
+            predicted_mean=cat(pred_mean, new_mean),
+            predicted_covariance=cat(pred_cov, new_cov),
+            detection_index=cat(assigned, new),
+            distance=cat(distance, np.zeros(n_new)),
+            confirmed=cat(confirmed, np.zeros(n_new, bool)),
+            deleted=cat(deleted, np.zeros(n_new, bool)),
+            born=cat(np.zeros(len(assigned), bool), np.ones(n_new, bool)),
+            homography_missing=missing,
+        )
+        keep = ~record.deleted
+        self._state = _State(
+            ids=record.ids[keep],
+            mean=record.mean[keep],
+            cov=record.covariance[keep],
+            confirmed=record.confirmed[keep],
+            hits=cat(hits, np.ones(n_new, np.int64))[keep],
+            misses=cat(misses, np.zeros(n_new, np.int64))[keep],
+            run_misses=cat(run_misses, np.zeros(n_new, np.int64))[keep],
+            next_id=st.next_id + n_new,
+            frame=fd.frame,
+        )
+        return record
+
+
+@dataclass(frozen=True, eq=False)
+class MultiTrackResult:
+    """What the multi-target tracker produced over consecutive frames.
+
+    Attributes
+    ----------
+    frames : tuple of FrameTracks
+        One per frame, in order.
+    detections : tuple of FrameDetections
+        The input, for the provenance of each step.
+    """
+
+    frames: tuple[FrameTracks, ...]
+    detections: tuple[FrameDetections, ...]
+
+    def frame(self, number: int) -> FrameTracks:
+        first = self.frames[0].frame
+        if not first <= number < first + len(self.frames):
+            raise ValueError(
+                f"frame {number} was not tracked (frames {first}..{first + len(self.frames) - 1})"
+            )
+        return self.frames[number - first]
+
+    def confirmed_ids(self) -> np.ndarray:
+        """Ids of every track confirmed at some frame, sorted."""
+        ids = [ft.ids[ft.confirmed] for ft in self.frames]
+        return np.unique(np.concatenate(ids)) if ids else np.zeros(0, np.int64)
+
+    def holder(self, xy: np.ndarray, frame: int, *, max_distance: float) -> int | None:
+        """The id of the track nearest ``xy`` (2,) on ``frame`` within ``max_distance`` px, confirmed
+        tracks before tentative ones; None when no track is that near."""
+        ft = self.frame(frame)
+        if not len(ft):
+            return None
+        d = np.hypot(*(ft.mean[:, :2] - np.asarray(xy, np.float64)).T)
+        for group in (ft.confirmed, ~ft.confirmed):
+            near = np.flatnonzero(group & (d <= max_distance))
+            if near.size:
+                return int(ft.ids[near[np.argmin(d[near])]])
+        return None
+
+    def track(self, track_id: int, *, from_frame: int | None = None, max_steps: int | None = None,
+              target_id: int | None = None) -> Track:
+        """One track as a :class:`~wamival.track.tracker.Track` (the paper tracker's record).
+
+        Steps run from ``from_frame`` (default: its birth) while the track lives, at most
+        ``max_steps``; ``halted`` marks the frame it was deleted on.
+        """
+        steps: list[TrackStep] = []
+        first = self.frames[0].frame
+        start = first if from_frame is None else from_frame
+        for ft in self.frames[start - first:]:
+            where = np.flatnonzero(ft.ids == track_id)
+            if not where.size:
+                if steps:
+                    break
+                continue
+            k = int(where[0])
+            index = int(ft.detection_index[k])
+            dets = self.detections[ft.frame - first].detections
+            steps.append(TrackStep(
+                frame=ft.frame, mean=ft.mean[k].copy(), covariance=ft.covariance[k].copy(),
+                predicted_mean=ft.predicted_mean[k].copy(),
+                predicted_covariance=ft.predicted_covariance[k].copy(),
+                detection_key=dets[index].key if index >= 0 else None,
+                detection_index=index if index >= 0 else None,
+                distance=float(ft.distance[k]), coasted=index < 0, halted=bool(ft.deleted[k]),
+                homography_missing=ft.homography_missing,
+            ))
+            if ft.deleted[k] or (max_steps is not None and len(steps) >= max_steps):
+                break
+        if not steps:
+            raise ValueError(f"track {track_id} does not exist from frame {start} on")
+        return Track(tuple(steps), steps[0].frame, steps[0].mean[:2].copy(), target_id)
+
+
+def run_multi_tracker(
+    detections: Sequence[FrameDetections], *, config: TrackConfig | None = None,
+    first_frame: int | None = None, last_frame: int | None = None,
+) -> MultiTrackResult:
+    """Run the multi-target tracker over consecutive frames of detections.
+
+    Parameters
+    ----------
+    detections : sequence of FrameDetections
+        Consecutive frames, in order.
+    first_frame, last_frame : int, optional
+        Track only these frames (default: all given).
+
+    Raises
+    ------
+    ValueError
+        When the frames are not consecutive and in order, or none lie in the range.
+    """
+    lo = -np.inf if first_frame is None else first_frame
+    hi = np.inf if last_frame is None else last_frame
+    chosen = [fd for fd in detections if lo <= fd.frame <= hi]
+    if not chosen:
+        raise ValueError(
+            f"no detections in frames {first_frame or 'first'}..{last_frame or 'last'}; pick frames in range"
+        )
+    tracker = MultiTargetTracker(config)
+    return MultiTrackResult(tuple(tracker.step(fd) for fd in chosen), tuple(chosen))
