@@ -33,7 +33,7 @@ bench: $(VENV)/.dev
 	for b in bench/*.py; do $(PY) $$b || exit 1; done
 
 lint: $(VENV)/.dev
-	$(VENV)/bin/ruff check src tests bench
+	$(VENV)/bin/ruff check src tests bench tools
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import time
+from pathlib import Path
 
 import torch
 
@@ -30,7 +32,9 @@ from wamival.dnntest.driver import run_dnntest
 from wamival.dnntest.engines import GradientEngine, L0Engine, LPEngine
 from wamival.dnntest.model import ModelWrapper
 from wamival.dnntest.oracle import ClassifierOracle
-from wamival.dnntest.toy import blob_task, train_classifier
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "unit" / "dnntest"))
+from _toy_task import blob_task, train_classifier  # noqa: E402  (the tests' synthetic task)
 
 #: DeepConcolic on a 2-core machine, N_dr architecture in Keras (figures quoted in issue 5)
 DEEPCONCOLIC = {

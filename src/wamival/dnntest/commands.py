@@ -9,6 +9,8 @@ from pathlib import Path
 
 from wamival.config import Config
 
+__all__ = ["load_model", "register", "run"]
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(

@@ -1,4 +1,6 @@
-"""The test-generation loop: pick an uncovered condition, pick a seed, run the engine, verify, judge."""
+"""The test-generation loop and its result files: :func:`generate_tests` picks an uncovered condition,
+picks a seed, runs the engine, verifies and judges, and returns a :class:`TestSuite` (it writes nothing);
+:func:`write_results` writes one to a directory; :func:`run_dnntest` does both."""
 
 from __future__ import annotations
 
@@ -16,12 +18,15 @@ from wamival.dnntest.oracle import Oracle
 from wamival.io import atomic_directory, write_json_atomic, write_text_atomic
 from wamival.progress import progress_bar
 
+__all__ = ["GeneratedTest", "TestSuite", "generate_tests", "run_dnntest", "write_results"]
+
 
 @dataclass
 class TestSuite:
     """What a run produced. ``inputs`` (T, *input_shape) float32; ``seed_index``, ``distance``,
     ``condition`` (ids), ``adversarial`` have length T. ``history``: coverage after each iteration;
-    ``not_covered``: condition id -> reason for the conditions the engine tried and failed on."""
+    ``not_covered``: condition id -> reason for the conditions the engine tried and failed on;
+    ``settings``: criterion, engine, norm, epsilon, budget, seed and input range of the run."""
 
     inputs: np.ndarray
     seed_index: np.ndarray
@@ -34,6 +39,7 @@ class TestSuite:
     seconds: float
     iterations: int
     engine_seconds: list[float] = field(default_factory=list)
+    settings: dict[str, object] = field(default_factory=dict)
 
 
 def _acts_rows(acts: Acts, idx: np.ndarray | list[int]) -> Acts:
@@ -62,7 +68,29 @@ def _choose_seed(
     return int(rng.choice(best))
 
 
-def run_dnntest(
+@dataclass(frozen=True)
+class GeneratedTest:
+    """One kept test: ``input`` (*input_shape) float32, the index of the seed input it came from, its
+    distance to that seed, the id of the condition it was generated for, and the oracle's verdict."""
+
+    input: np.ndarray
+    seed_index: int
+    distance: float
+    condition: str
+    adversarial: bool
+
+
+def _suite_arrays(kept: list[GeneratedTest], input_shape: tuple[int, ...]) -> dict[str, np.ndarray]:
+    return {
+        "inputs": np.stack([k.input for k in kept]) if kept else np.zeros((0, *input_shape), np.float32),
+        "seed_index": np.array([k.seed_index for k in kept], dtype=np.int64),
+        "distance": np.array([k.distance for k in kept], dtype=np.float64),
+        "condition": np.array([k.condition for k in kept], dtype=str),
+        "adversarial": np.array([k.adversarial for k in kept], dtype=bool),
+    }
+
+
+def generate_tests(
     wrapper: ModelWrapper,
     inputs: np.ndarray,
     *,
@@ -73,19 +101,16 @@ def run_dnntest(
     budget: int,
     seed: int = 0,
     oracle: Oracle | None = None,
-    out_dir: str | Path | None = None,
-    overwrite: bool = False,
     progress: bool | None = None,
 ) -> TestSuite:
-    """Generate tests for ``criterion`` with ``engine`` from ``inputs`` (N, *input_shape), in range.
+    """Generate tests for ``criterion`` with ``engine`` from ``inputs`` (N, *input_shape), in range;
+    writes nothing (:func:`run_dnntest` also writes the result files).
 
     Each of ``budget`` iterations picks an uncovered condition not tried yet (uniformly, seeded), the
     input closest to meeting it, and asks the engine for a test within ``epsilon``; a candidate is kept
     only if a concrete forward pass confirms the condition and the distance bound; the oracle marks it
     adversarial or not; coverage is updated with everything the kept test covers. Single-input criteria
     start from the coverage of ``inputs``; pairwise ones (MC/DC) from nothing.
-
-    With ``out_dir`` the results are written there (see :func:`write_results`).
     """
     if not epsilon > 0:
         raise ValueError(f"epsilon must be > 0, got {epsilon}")
@@ -104,7 +129,7 @@ def run_dnntest(
         acts = part if not acts else {k: torch.cat([acts[k], part[k]]) for k in acts}
     covered: set[str] = set() if criterion.pairwise else criterion.covered_by(acts)
     tried: set[str] = set()
-    kept: list[tuple[np.ndarray, int, float, str, bool]] = []
+    kept: list[GeneratedTest] = []
     history: list[dict[str, float]] = []
     not_covered: dict[str, str] = {}
     engine_seconds: list[float] = []
@@ -112,9 +137,12 @@ def run_dnntest(
     total = len(all_ids)
     it = 0
     # one thread for the loop: its forward passes are of single inputs (see torch_threads)
-    with torch_threads(1), progress_bar(
-        total=budget, desc=f"dnntest {criterion.name}/{engine.name}", unit="it", enabled=progress
-    ) as bar:
+    with (
+        torch_threads(1),
+        progress_bar(
+            total=budget, desc=f"dnntest {criterion.name}/{engine.name}", unit="it", enabled=progress
+        ) as bar,
+    ):
         for it in range(1, budget + 1):
             open_ids = [c for c in all_ids if c not in covered and c not in tried]
             if not open_ids:
@@ -140,7 +168,7 @@ def run_dnntest(
                     not_covered[cond.id] = "not covered (candidate failed the concrete check)"
                 else:
                     adv = bool(oracle.is_adversarial(wrapper, seed_x, cand)) if oracle is not None else False
-                    kept.append((cand, idx, result.distance, cond.id, adv))
+                    kept.append(GeneratedTest(cand, idx, result.distance, cond.id, adv))
                     new = (
                         criterion.covered_by(cacts, ref)
                         if criterion.pairwise
@@ -148,7 +176,7 @@ def run_dnntest(
                     )
                     covered |= new
                     not_covered.pop(cond.id, None)
-            n_adv = sum(k[4] for k in kept)
+            n_adv = sum(k.adversarial for k in kept)
             history.append(
                 {
                     "iteration": it,
@@ -161,37 +189,56 @@ def run_dnntest(
             )
             bar.update(1)
             bar.set_postfix(coverage=f"{100 * len(covered) / max(total, 1):.2f}%", adversarial=n_adv)
-    cov = criterion.coverage(covered)
-    shape = wrapper.input_shape
-    suite = TestSuite(
-        inputs=np.stack([k[0] for k in kept]) if kept else np.zeros((0, *shape), np.float32),
-        seed_index=np.array([k[1] for k in kept], dtype=np.int64),
-        distance=np.array([k[2] for k in kept], dtype=np.float64),
-        condition=np.array([k[3] for k in kept], dtype=str),
-        adversarial=np.array([k[4] for k in kept], dtype=bool),
-        coverage=cov.to_dict(),
+    return TestSuite(
+        **_suite_arrays(kept, wrapper.input_shape),
+        coverage=criterion.coverage(covered).to_dict(),
         history=history,
         not_covered=not_covered,
         seconds=time.perf_counter() - start,
         iterations=it,
         engine_seconds=engine_seconds,
+        settings={
+            "criterion": criterion.name,
+            "engine": engine.name,
+            "norm": norm,
+            "epsilon": epsilon,
+            "budget": budget,
+            "seed": seed,
+            "input_range": list(wrapper.input_range),
+        },
+    )
+
+
+def run_dnntest(
+    wrapper: ModelWrapper,
+    inputs: np.ndarray,
+    *,
+    criterion: Criterion,
+    engine: Engine,
+    norm: str,
+    epsilon: float,
+    budget: int,
+    seed: int = 0,
+    oracle: Oracle | None = None,
+    out_dir: str | Path | None = None,
+    overwrite: bool = False,
+    progress: bool | None = None,
+) -> TestSuite:
+    """:func:`generate_tests`, then, with ``out_dir``, :func:`write_results` there."""
+    suite = generate_tests(
+        wrapper,
+        inputs,
+        criterion=criterion,
+        engine=engine,
+        norm=norm,
+        epsilon=epsilon,
+        budget=budget,
+        seed=seed,
+        oracle=oracle,
+        progress=progress,
     )
     if out_dir is not None:
-        write_results(
-            suite,
-            x.numpy(),
-            out_dir,
-            overwrite=overwrite,
-            meta={
-                "criterion": criterion.name,
-                "engine": engine.name,
-                "norm": norm,
-                "epsilon": epsilon,
-                "budget": budget,
-                "seed": seed,
-                "input_range": list(wrapper.input_range),
-            },
-        )
+        write_results(suite, wrapper.check_inputs(inputs).numpy(), out_dir, overwrite=overwrite)
     return suite
 
 
@@ -212,10 +259,12 @@ def write_results(
     meta: dict[str, object] | None = None,
 ) -> None:
     """Write DIR/coverage.json, DIR/tests.npz, DIR/adversarial/NNNN_{original,new,difference}.png and
-    DIR/summary.json + DIR/summary.txt; the directory appears only when complete."""
+    DIR/summary.json + DIR/summary.txt; the directory appears only when complete. ``inputs``: the
+    seed inputs the suite's ``seed_index`` refers to; ``meta``: the run's settings for the summary
+    (default: ``suite.settings``)."""
     import cv2
 
-    meta = meta or {}
+    meta = suite.settings if meta is None else meta
     with atomic_directory(out_dir, overwrite=overwrite) as tmp:
         write_json_atomic(
             tmp / "coverage.json",

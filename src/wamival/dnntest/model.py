@@ -18,6 +18,8 @@ import scipy.sparse as sp
 import torch
 from torch import nn
 
+__all__ = ["SUPPORTED", "Affine", "LayerInfo", "MaxPoolOp", "ModelWrapper", "ReLUOp"]
+
 SUPPORTED = (
     nn.Conv2d,
     nn.Linear,

@@ -11,6 +11,8 @@ import torch.nn.functional as F
 
 from wamival.dnntest.model import ModelWrapper
 
+__all__ = ["ClassifierOracle", "HeatmapOracle", "Oracle", "heatmap_peaks"]
+
 
 class Oracle(ABC):
     """Judge a test input against the seed it was made from (the engine already bounds the distance)."""

@@ -1,10 +1,16 @@
-"""Small hand-built networks shared by the dnntest tests (fixtures)."""
+"""Small hand-built networks shared by the dnntest tests (fixtures); ``_toy_task`` (a synthetic
+classification task) is importable from here."""
 
 from __future__ import annotations
+
+import sys
+from pathlib import Path
 
 import pytest
 import torch
 from torch import nn
+
+sys.path.insert(0, str(Path(__file__).parent))
 
 
 def _tiny_mlp() -> nn.Sequential:

@@ -146,10 +146,10 @@ def test_gradient_and_l0_engines_meet_conditions(tiny_cnn):
 @pytest.mark.slow
 def test_gradient_engine_matches_art_pgd_on_ndr():
     art_pgd = pytest.importorskip("art.attacks.evasion").ProjectedGradientDescent
+    from _toy_task import blob_task, train_classifier
     from art.estimators.classification import PyTorchClassifier
 
     from wamival.detect.cnn import DetectionRefinementNet
-    from wamival.dnntest.toy import blob_task, train_classifier
 
     x, y = blob_task(300, seed=11)
     model = train_classifier(DetectionRefinementNet(), x[:260], y[:260], steps=40, seed=11)

@@ -13,6 +13,17 @@ import torch
 from wamival.dnntest.coverage import Acts, Condition, Criterion, Misclassification
 from wamival.dnntest.model import ModelWrapper
 
+__all__ = [
+    "NORMS",
+    "Engine",
+    "EngineResult",
+    "check_search_args",
+    "distance",
+    "repeat_acts",
+    "surrogate_loss",
+    "torch_threads",
+]
+
 NORMS = ("linf", "l2", "l0")
 
 
@@ -101,12 +112,20 @@ def repeat_acts(acts: Acts, n: int) -> Acts:
 
 
 class Engine(ABC):
-    """Generate one test input for one condition from one seed input."""
+    """Generate one test input for one condition from one seed input.
+
+    :meth:`search` is the public verb and the same for every engine: it checks the arguments once
+    (:meth:`_check_params`: the norm is one the engine supports, epsilon > 0, plus whatever an engine
+    adds), checks the seed against the wrapper's input shape and range, computes the seed's activations
+    (with ``threads`` torch threads when an engine sets it) and hands both to the engine's
+    :meth:`_search`.
+    """
 
     name: str = ""
     norms: tuple[str, ...] = NORMS
+    #: torch intra-op threads for a search (None: leave the count as it is)
+    threads: int | None = None
 
-    @abstractmethod
     def search(
         self,
         wrapper: ModelWrapper,
@@ -119,3 +138,28 @@ class Engine(ABC):
     ) -> EngineResult:
         """Look for an input within ``epsilon`` of ``seed_input`` (*input_shape, inside the wrapper's
         input range) that meets ``condition`` (pairwise criteria: with the seed as reference)."""
+        self._check_params(norm=norm, epsilon=epsilon)
+        threads = contextlib.nullcontext() if self.threads is None else torch_threads(self.threads)
+        with threads:
+            x0 = wrapper.check_inputs(np.asarray(seed_input)[None], "seed_input")
+            reference = wrapper.activations(x0)
+            return self._search(wrapper, criterion, condition, x0, reference, norm=norm, epsilon=epsilon)
+
+    def _check_params(self, *, norm: str, epsilon: float) -> None:
+        """Raise ValueError for search arguments this engine cannot take; engines may add checks."""
+        check_search_args(norm, epsilon, self.norms)
+
+    @abstractmethod
+    def _search(
+        self,
+        wrapper: ModelWrapper,
+        criterion: Criterion,
+        condition: Condition,
+        x0: torch.Tensor,
+        reference: Acts,
+        *,
+        norm: str,
+        epsilon: float,
+    ) -> EngineResult:
+        """The engine's search from the checked seed ``x0`` (1, *input_shape) float32, whose
+        activations are ``reference``; the arguments are already checked."""

@@ -5,16 +5,17 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from wamival.dnntest.coverage import Condition, Criterion
+from wamival.dnntest.coverage import Acts, Condition, Criterion
 from wamival.dnntest.engines.base import (
     Engine,
     EngineResult,
-    check_search_args,
     distance,
     repeat_acts,
     surrogate_loss,
 )
 from wamival.dnntest.model import ModelWrapper
+
+__all__ = ["GradientEngine"]
 
 
 class GradientEngine(Engine):
@@ -61,21 +62,19 @@ class GradientEngine(Engine):
             d = d * (eps / n).clamp(max=1.0).view(-1, *([1] * (d.ndim - 1)))
         return (x0 + d).clamp(lo, hi)
 
-    def search(
+    def _search(
         self,
         wrapper: ModelWrapper,
         criterion: Criterion,
         condition: Condition,
-        seed_input: np.ndarray,
+        x0: torch.Tensor,
+        reference: Acts,
         *,
         norm: str,
         epsilon: float,
     ) -> EngineResult:
-        check_search_args(norm, epsilon, self.norms)
-        x0 = wrapper.check_inputs(np.asarray(seed_input)[None], "seed_input")
         lo, hi = wrapper.input_range
-        ref = wrapper.activations(x0)
-        refb = repeat_acts(ref, self.restarts)
+        refb = repeat_acts(reference, self.restarts)
         x = x0.repeat(self.restarts, *([1] * (x0.ndim - 1)))
         if self.restarts > 1:
             noise = torch.rand(x[1:].shape, generator=self.rng) * 2 - 1

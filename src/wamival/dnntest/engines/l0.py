@@ -5,16 +5,17 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from wamival.dnntest.coverage import Condition, Criterion
+from wamival.dnntest.coverage import Acts, Condition, Criterion
 from wamival.dnntest.engines.base import (
     Engine,
     EngineResult,
-    check_search_args,
     distance,
     repeat_acts,
     surrogate_loss,
 )
 from wamival.dnntest.model import ModelWrapper
+
+__all__ = ["L0Engine"]
 
 
 class L0Engine(Engine):
@@ -33,36 +34,37 @@ class L0Engine(Engine):
             raise ValueError(f"per_round must be >= 1, got {per_round}")
         self.per_round = int(per_round)
 
-    def search(
+    def _check_params(self, *, norm: str, epsilon: float) -> None:
+        super()._check_params(norm=norm, epsilon=epsilon)
+        if int(np.floor(epsilon)) < 1:
+            raise ValueError(
+                f"under l0, epsilon is a number of input elements and must be >= 1, got {epsilon}"
+            )
+
+    def _search(
         self,
         wrapper: ModelWrapper,
         criterion: Criterion,
         condition: Condition,
-        seed_input: np.ndarray,
+        x0: torch.Tensor,
+        reference: Acts,
         *,
         norm: str,
         epsilon: float,
     ) -> EngineResult:
-        check_search_args(norm, epsilon, self.norms)
         budget = int(np.floor(epsilon))
-        if budget < 1:
-            raise ValueError(
-                f"under l0, epsilon is a number of input elements and must be >= 1, got {epsilon}"
-            )
-        x0 = wrapper.check_inputs(np.asarray(seed_input)[None], "seed_input")
         lo, hi = wrapper.input_range
-        ref = wrapper.activations(x0)
         x = x0.clone()
         changed = torch.zeros(x.numel(), dtype=torch.bool)
         while True:
             xg = x.detach().requires_grad_(True)
             acts = wrapper.activations(xg, grad=True)
-            if criterion.satisfied(condition, {k: v.detach() for k, v in acts.items()}, ref)[0]:
+            if criterion.satisfied(condition, {k: v.detach() for k, v in acts.items()}, reference)[0]:
                 cand = x[0].numpy().astype(np.float32)
                 return EngineResult(cand, distance(cand, x0[0], "l0"), "ok")
             if int(changed.sum()) >= budget:
                 break
-            loss = surrogate_loss(criterion, condition, acts, repeat_acts(ref, 1))
+            loss = surrogate_loss(criterion, condition, acts, repeat_acts(reference, 1))
             if isinstance(loss, str):
                 return EngineResult(None, float("inf"), f"not covered ({loss})")
             (g,) = torch.autograd.grad(loss.sum(), xg)

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
@@ -43,9 +44,11 @@ import torch
 import torch.nn.functional as F
 from scipy.optimize import linprog
 
-from wamival.dnntest.coverage import Condition, Criterion, Requirement
-from wamival.dnntest.engines.base import Engine, EngineResult, check_search_args, distance, torch_threads
+from wamival.dnntest.coverage import Acts, Condition, Criterion, Requirement, unit_values
+from wamival.dnntest.engines.base import Engine, EngineResult, distance
 from wamival.dnntest.model import Affine, MaxPoolOp, ModelWrapper, ReLUOp
+
+__all__ = ["LPEngine"]
 
 Ops = list[Affine | ReLUOp | MaxPoolOp]
 _UNCONFIRMED = "the LP solution is not confirmed by the concrete forward pass (activation pattern changed)"
@@ -152,10 +155,14 @@ def _unit_cotangents(
     return g
 
 
-def _unit_values(u: torch.Tensor, kind: str, granularity: str) -> torch.Tensor:
-    if kind == "conv" and granularity == "feature":
-        return u.reshape(u.shape[0], u.shape[1], -1).mean(dim=2)
-    return u.reshape(u.shape[0], -1)
+@dataclass
+class _SearchState:
+    """What one search for one requirement set carries between LP solves: the sequential-LP phase's
+    margin (it grows after each unconfirmed step) and, per lazy requirement (by index), the units the
+    concrete pass saw leave their bounds, which are enforced from then on."""
+
+    margin: float
+    sticky: dict[int, np.ndarray] = field(default_factory=dict)
 
 
 class LPEngine(Engine):
@@ -186,6 +193,8 @@ class LPEngine(Engine):
 
     name = "lp"
     norms = ("linf",)
+    # batch-1 work (one linearisation, one candidate): extra threads cost more than they gain
+    threads = 1
 
     def __init__(
         self,
@@ -223,31 +232,18 @@ class LPEngine(Engine):
         #: number of constraint rows of each LP solved so far
         self.lp_rows: list[int] = []
 
-    def search(
-        self,
-        wrapper: ModelWrapper,
-        criterion: Criterion,
-        condition: Condition,
-        seed_input: np.ndarray,
-        *,
-        norm: str,
-        epsilon: float,
-    ) -> EngineResult:
-        check_search_args(norm, epsilon, self.norms)
-        with torch_threads(1):
-            return self._search(wrapper, criterion, condition, seed_input, float(epsilon))
-
     def _search(
         self,
         wrapper: ModelWrapper,
         criterion: Criterion,
         condition: Condition,
-        seed_input: np.ndarray,
+        x0: torch.Tensor,
+        reference: Acts,
+        *,
+        norm: str,
         epsilon: float,
     ) -> EngineResult:
-        x0 = wrapper.check_inputs(np.asarray(seed_input)[None], "seed_input")
-        ref = wrapper.activations(x0)
-        options = criterion.alternatives(condition, ref)
+        options = criterion.alternatives(condition, reference)
         if isinstance(options, str):
             return EngineResult(None, float("inf"), f"not covered ({options})")
         # float32 throughout the encoding: float64 convolutions are many times slower on CPUs, and the
@@ -263,7 +259,7 @@ class LPEngine(Engine):
         reasons = []
         for reqs in options:
             res = self._search_one(
-                wrapper, ops, criterion, condition, reqs, x0, ref, float(epsilon), deadline
+                wrapper, ops, criterion, condition, reqs, x0, reference, float(epsilon), deadline
             )
             if res.candidate is not None and (best is None or res.distance < best.distance):
                 best = res
@@ -281,7 +277,7 @@ class LPEngine(Engine):
         condition: Condition,
         reqs: list[Requirement],
         x0: torch.Tensor,
-        ref: dict,
+        ref: Acts,
         epsilon: float,
         deadline: float,
     ) -> EngineResult:
@@ -290,13 +286,24 @@ class LPEngine(Engine):
         # within that linear region; it gets ``exact_share`` of the time (all of it when it is 1).
         share = 0.0 if self._map_level(criterion, reqs) and self.exact_share < 1 else self.exact_share
         phase_end = time.perf_counter() + share * max(deadline - time.perf_counter(), 0.0)
-        self._margin = self.margin
-        self._sticky: dict[int, np.ndarray] = {}
+        state = _SearchState(margin=self.margin)
         x_lin = x0.float()
         if share > 0:
             for _ in range(self.relinearise):
                 end = deadline if share >= 1 else phase_end
-                out = self._solve(wrapper, ops, criterion, reqs, x0.float(), x_lin, epsilon, end, True)
+                out = self._solve(
+                    wrapper,
+                    ops,
+                    criterion,
+                    reqs,
+                    x0.float(),
+                    x_lin,
+                    epsilon,
+                    end,
+                    state,
+                    pattern=True,
+                    override=True,
+                )
                 if isinstance(out, str):
                     reason = out
                     if share >= 1:
@@ -319,12 +326,12 @@ class LPEngine(Engine):
         args = (wrapper, ops, criterion, reqs, x0.float())
         while steps < (self.slp_steps if share < 1 else 0) and time.perf_counter() <= deadline:
             steps += 1
-            out = self._solve(*args, x_lin, epsilon, deadline, False, override)
+            out = self._solve(*args, x_lin, epsilon, deadline, state, pattern=False, override=override)
             if isinstance(out, str) and out.startswith("infeasible") and not override:
                 # the linear model at x_lin may not see a flip at all (a map with no active neuron):
                 # set the flipped units' ReLU states as the exact phase does, and go on from there
                 override = True
-                out = self._solve(*args, x_lin, epsilon, deadline, False, True)
+                out = self._solve(*args, x_lin, epsilon, deadline, state, pattern=False, override=True)
             if isinstance(out, str):
                 reason = out
                 break
@@ -339,8 +346,8 @@ class LPEngine(Engine):
                     v = r.values(acts, wrapper.layer(r.layer), criterion.granularity)[0].double().numpy()
                     bad = np.nonzero(~((v > r.low) & (v <= r.high)))[0]
                     if bad.size:
-                        self._sticky[i] = np.union1d(self._sticky.get(i, np.zeros(0, np.int64)), bad)
-            self._margin *= self.margin_growth
+                        state.sticky[i] = np.union1d(state.sticky.get(i, np.zeros(0, np.int64)), bad)
+            state.margin *= self.margin_growth
         return EngineResult(None, float("inf"), f"not covered ({reason})")
 
     def _solve(
@@ -353,9 +360,14 @@ class LPEngine(Engine):
         x_lin: torch.Tensor,
         eps: float,
         deadline: float,
-        pattern: bool = True,
-        override: bool = True,
+        state: _SearchState,
+        *,
+        pattern: bool,
+        override: bool,
     ) -> torch.Tensor | str:
+        """One linearisation's LP (cutting-plane rounds). ``pattern``: enforce the activation pattern at
+        ``x_lin`` (the exact phase) rather than keep only the condition's rows (sequential LP);
+        ``override``: set the ReLU states of the units a requirement flips."""
         layer_op = {op.layer: i for i, op in enumerate(ops) if isinstance(op, Affine)}
         index = {li.name: li.index for li in wrapper.layers}
         deepest = max(reqs, key=lambda r: index[r.layer]).layer
@@ -391,12 +403,13 @@ class LPEngine(Engine):
                     g = _unit_cotangents(li.shape, li.kind, gran, units[ok], wts)
                     add(r.layer, g, np.full(int(ok.sum()), sense), sense * (vals[ok] + sign * m))
 
+        margin = self.margin if pattern else state.margin
         for i, r in enumerate(reqs):
             if not r.lazy:
-                add_bounds(r, r.units, r.low, r.high, self.margin if pattern else self._margin)
-            elif i in self._sticky:
-                sel = self._sticky[i]
-                add_bounds(r, r.units[sel], r.low[sel], r.high[sel], self.margin if pattern else self._margin)
+                add_bounds(r, r.units, r.low, r.high, margin)
+            elif i in state.sticky:
+                sel = state.sticky[i]
+                add_bounds(r, r.units[sel], r.low[sel], r.high[sel], margin)
         bounds = [(lo - float(xl[i]), hi - float(xl[i])) for i in free.tolist()] + [(0.0, eps)]
         eye = sp.identity(n, format="csr")
         ones = sp.csr_matrix(np.ones((n, 1)))
@@ -424,9 +437,8 @@ class LPEngine(Engine):
             self.solve_times.append(time.perf_counter() - t0)
             self.lp_rows.append(int(a_ub.shape[0]))
             if res.status == 2:
-                return (
-                    f"infeasible: no perturbation with L_inf <= {eps} meets the condition under the "
-                    + ("seed's activation pattern" if pattern else "linearised network (sequential LP)")
+                return f"infeasible: no perturbation with L_inf <= {eps} meets the condition under the " + (
+                    "seed's activation pattern" if pattern else "linearised network (sequential LP)"
                 )
             if res.status == 1:
                 return f"time limit of {self.time_limit} s reached in the LP solver"
@@ -436,7 +448,7 @@ class LPEngine(Engine):
             x_new[free] = xl[free] + torch.from_numpy(res.x[:n]).float()
             x_new = x_new.clamp(lo, hi).reshape(x0.shape)
             added = self._add_violated(
-                ops, pat, x_new, upto, deepest, reqs, overridden, info, gran, add, add_bounds, pattern
+                ops, pat, x_new, upto, deepest, reqs, overridden, info, gran, add, add_bounds, pattern=pattern
             )
             if not added:
                 return x_new[0]
@@ -506,9 +518,7 @@ class LPEngine(Engine):
                 elif isinstance(op, MaxPoolOp):
                     h = F.avg_pool2d(h, op.kernel, op.stride, op.padding, count_include_pad=True)
             li = info[r.layer]
-            total = (
-                total + _unit_values(h, li.kind, gran)[0, torch.as_tensor(r.units, dtype=torch.long)].sum()
-            )
+            total = total + unit_values(h, li, gran)[0, torch.as_tensor(r.units, dtype=torch.long)].sum()
         (g,) = torch.autograd.grad(total, x)
         return torch.nonzero(g.reshape(-1) > 0).reshape(-1)
 
@@ -525,7 +535,8 @@ class LPEngine(Engine):
         gran: str,
         add,
         add_bounds,
-        pattern: bool = True,
+        *,
+        pattern: bool,
     ) -> bool:
         """Add the rows of the pattern constraints and lazy bounds that x_new violates; True if any."""
         us, pool_in, _ = _forward(ops, x_new, pat, upto)
@@ -578,9 +589,7 @@ class LPEngine(Engine):
             if not r.lazy:
                 continue
             li = info[r.layer]
-            v = _unit_values(us[r.layer], li.kind, gran)[
-                0, torch.as_tensor(r.units, dtype=torch.long)
-            ].numpy()
+            v = unit_values(us[r.layer], li, gran)[0, torch.as_tensor(r.units, dtype=torch.long)].numpy()
             bad = ~((v > r.low) & (v <= r.high))
             if bad.any():
                 sel = np.nonzero(bad)[0][: self.max_rows]

@@ -1,5 +1,5 @@
-"""A small synthetic classification task, for demonstrations, tests and benchmarks of the engine on a
-network architecture without trained weights."""
+"""A small synthetic classification task, for tests and benchmarks of the test generator on a network
+architecture without trained weights (``bench/dnntest_speed.py`` imports it from here)."""
 
 from __future__ import annotations
 

@@ -1,6 +1,8 @@
-"""Rebuild the package's default trained pair (``wamival/weights``) from synthetic scenes.
+"""Rebuild the package's default trained pair (``src/wamival/weights``) from synthetic scenes.
 
-Run ``python -m wamival.detect.default_weights --out src/wamival/weights``. It renders the training
+Run ``python tools/build_default_weights.py --out src/wamival/weights`` (a maintainer's script, outside
+the package; the shipped card's ``built_by`` names its former place, ``wamival.detect.default_weights``,
+with the same seeds and options). It renders the training
 scenes of :data:`TRAINING_SEEDS` (default preset, synthetic camera), trains both CNNs with
 :class:`wamival.detect.training.TrainingOptions` defaults and writes the safetensors files and the
 model card. Seeds in :data:`HELD_OUT_SEEDS` are never used for training: the benchmarks and the
@@ -31,21 +33,25 @@ def main(argv: list[str] | None = None) -> int:
     from wamival.scene.synthetic import make_scene
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--out", type=Path, required=True)
-    ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--frames", type=int, default=TRAINING_FRAMES)
+    ap.add_argument("--out", type=Path, required=True, help="models directory to write")
+    ap.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
+    ap.add_argument(
+        "--frames", type=int, default=TRAINING_FRAMES, help=f"frames per scene (default {TRAINING_FRAMES})"
+    )
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     config = Config()
     options = TrainingOptions()
     t0 = time.perf_counter()
     scenes = [make_scene("default", seed=s, frames=args.frames) for s in TRAINING_SEEDS]
-    data = collect_training_data(scenes, config=config, options=options,
-                                 names=[f"default seed {s}" for s in TRAINING_SEEDS])
+    data = collect_training_data(
+        scenes, config=config, options=options, names=[f"default seed {s}" for s in TRAINING_SEEDS]
+    )
     models = train_models(data, config=config, options=options)
     card = dict(models.card)
-    card["scenes"] = [{"preset": "default", "seed": s, "frames": args.frames, "camera": "synthetic"}
-                      for s in TRAINING_SEEDS]
+    card["scenes"] = [
+        {"preset": "default", "seed": s, "frames": args.frames, "camera": "synthetic"} for s in TRAINING_SEEDS
+    ]
     card["held_out_seeds"] = list(HELD_OUT_SEEDS)
     card["build_seconds"] = time.perf_counter() - t0
     save_models(args.out, models.dr, models.lp, card)
