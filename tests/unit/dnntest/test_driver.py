@@ -52,8 +52,21 @@ def test_every_kept_test_meets_its_condition(request, tmp_path, net, criterion, 
         d = cand.astype(np.float64) - x[idx]
         got = {"linf": np.abs(d).max(), "l2": np.linalg.norm(d), "l0": float((np.abs(d) > 1e-7).sum())}[norm]
         assert got == pytest.approx(dist, abs=1e-5) and dist <= eps + 1e-5
-    ratios = [h["ratio"] for h in suite.history]
-    assert ratios == sorted(ratios)
+    # the coverage history, recomputed from what the suite holds: the seeds' coverage (one-input
+    # criteria), then each kept test's (pairwise: with its seed) in the order they were kept
+    assert [h["iteration"] for h in suite.history] == list(range(1, suite.iterations + 1))
+    covered = set() if crit.pairwise else crit.covered_by(w.activations(torch.from_numpy(x)))
+    after = [len(covered)]
+    for cand, idx in zip(suite.inputs, suite.seed_index, strict=True):
+        acts = w.activations(torch.from_numpy(cand)[None])
+        ref = w.activations(torch.from_numpy(x[idx : idx + 1])) if crit.pairwise else None
+        covered |= crit.covered_by(acts, ref) if crit.pairwise else crit.covered_by(acts)
+        after.append(len(covered))
+    total = len(crit.conditions())
+    for h in suite.history:
+        assert h["covered"] == after[h["tests"]], h
+        assert h["ratio"] == pytest.approx(after[h["tests"]] / total)
+    assert suite.coverage["overall"]["covered"] == len(covered) and after[-1] > after[0]
     data = np.load(out / "tests.npz")
     assert set(data.files) == {"inputs", "seed_index", "distance", "condition", "adversarial"}
     np.testing.assert_array_equal(data["inputs"], suite.inputs)

@@ -29,12 +29,19 @@ def test_lp_minimal_linf_equals_analytic(threshold):
     assert res.reason == "ok"
     assert res.distance == pytest.approx(t_star, abs=1e-6)
     np.testing.assert_allclose(res.candidate, x0 + t_star * np.sign(w), atol=1e-6)
-    # the range can bind: from a corner only two elements can move towards the target
-    x1 = np.array([1.0, 0.0, 0.5], np.float32)
-    gap1 = threshold + 1e-4 - (float(np.dot(w, x1)) + b)
-    res1 = engine.search(wrapper, crit, crit.conditions()[0], x1, norm="linf", epsilon=0.9)
-    if gap1 > 0:
-        assert res1.distance == pytest.approx(gap1 / 0.25, abs=1e-6)
+    # the range can bind: from the corner (1, 0, 0) elements 0 and 1 cannot move towards the target
+    # (w_0 > 0 at the top, w_1 < 0 at the bottom), so only element 2 (weight 0.25) closes the gap, which
+    # the bias puts at 0.05 + margin: t = gap / 0.25, not gap / sum |w| as when nothing binds
+    x1 = np.array([1.0, 0.0, 0.0], np.float32)
+    b1 = threshold - 0.05 - float(np.dot(w, x1))
+    wrapper1 = ModelWrapper(_one_layer(w, b1), input_shape=(3,))
+    crit1 = NeuronCoverage(wrapper1, threshold=threshold)
+    gap1 = threshold + 1e-4 - (float(np.dot(w, x1)) + b1)
+    assert gap1 > 0.05
+    res1 = engine.search(wrapper1, crit1, crit1.conditions()[0], x1, norm="linf", epsilon=0.9)
+    assert res1.reason == "ok"
+    assert res1.distance == pytest.approx(gap1 / 0.25, abs=1e-5)
+    np.testing.assert_allclose(res1.candidate, [1.0, 0.0, gap1 / 0.25], atol=1e-5)
 
 
 def test_lp_infeasible_and_time_limit_are_reasons():
