@@ -1,4 +1,4 @@
-"""``wamival track``: follow one vehicle through a scene directory, write its track (and a picture)."""
+"""``wamival track``: follow one vehicle (or, with the multi-target tracker, every vehicle), write the tracks."""
 
 from __future__ import annotations
 
@@ -16,23 +16,34 @@ from wamival.config import Config
 def register(subparsers: Any) -> None:
     parser = subparsers.add_parser(
         "track",
-        help="track one vehicle with the Kalman tracker",
+        help="track one vehicle (paper or multi-target tracker), or every vehicle",
         description=(
-            "Track one vehicle from a start frame with the single-target Kalman tracker. The start is a "
-            "ground-truth vehicle (--target-id) or a point (--start X,Y; x = column, y = row). Detections "
-            "come from --detections (a file written by the detector) or, without it, from the package's "
-            "detector run on the scene. Writes one CSV row per step (frame,x,y, the covariance, the "
-            "associated detection, coasted, halted)."
+            "Track one vehicle from a start frame, with the paper's single-target Kalman tracker "
+            "(--tracker paper, the default: track.tracker) or by following the track of the multi-target "
+            "tracker that holds it (--tracker multi). The start is a ground-truth vehicle (--target-id) or a "
+            "point (--start X,Y; x = column, y = row); --all --tracker multi writes every confirmed track "
+            "instead. Detections come from --detections (a file written by the detector, with the "
+            "homographies beside it or from --homographies; no scene directory is then needed except for "
+            "--target-id) or, without it, from the package's detector run on the scene. One target: one CSV "
+            "row per step (frame,x,y, the covariance, the associated detection, coasted, halted). --all: "
+            "one row per track per frame (frame,track_id,x,y,...)."
         ),
     )
-    parser.add_argument("scene_dir", metavar="SCENE_DIR", help="scene directory (frames, ground truth)")
+    parser.add_argument("scene_dir", metavar="SCENE_DIR", nargs="?",
+                        help="scene directory (frames, ground truth); optional with --detections")
     start = parser.add_mutually_exclusive_group(required=True)
     start.add_argument("--target-id", type=int, metavar="ID", help="start on this ground-truth vehicle")
     start.add_argument("--start", metavar="X,Y", help="start point in pixels of the start frame")
+    start.add_argument("--all", action="store_true", help="every confirmed track (--tracker multi)")
     parser.add_argument("--frame", type=int, required=True, metavar="F", help="start frame (1-based)")
     parser.add_argument("--steps", type=int, metavar="N",
                         help="at most N steps (default: track.max_steps, 30)")
+    parser.add_argument("--tracker", choices=("paper", "multi"),
+                        help="the tracker (default: track.tracker, paper)")
     parser.add_argument("--detections", metavar="CSV", help="detections file (default: run the detector)")
+    parser.add_argument("--homographies", metavar="CSV",
+                        help="homographies for --detections (default: the file beside it, "
+                        "<stem>_homographies.csv)")
     parser.add_argument("--models", metavar="DIR",
                         help="trained CNNs for the detector without --detections (default: the package's)")
     parser.add_argument("--out", required=True, metavar="CSV", help="output track CSV")
@@ -70,46 +81,127 @@ def _detect(scene: Any, config: Config, last: int, models_dir: str | None) -> li
     return [record.detections for record in records]
 
 
+def read_detection_stream(detections: str, homographies: str | None) -> list[Any]:
+    """The frames of a detections CSV with their homographies (from ``homographies`` when given).
+
+    Raises
+    ------
+    ValueError
+        When there are no homographies (neither the file beside the detections nor ``homographies``),
+        naming the file and the fix.
+    """
+    from wamival.scene.homographies import read_homographies_csv
+    from wamival.track.detections_io import homographies_path, read_detections_csv
+
+    sibling = homographies_path(detections)
+    if homographies is None and not sibling.is_file():
+        raise ValueError(
+            f"{detections} has no homographies ({sibling.name} is not beside it); pass --homographies CSV "
+            "(the camera motion, columns from_frame,to_frame,h00..h22) so that tracks follow the camera"
+        )
+    frames = read_detections_csv(detections)
+    if homographies is None:
+        return frames
+    given = read_homographies_csv(homographies)
+    cur_from_prev = {int(f) + 1: m for f, m in zip(given.from_frames, given.matrices, strict=True)}
+    numbers = {fd.frame for fd in frames}
+    stray = sorted(set(cur_from_prev) - numbers - {min(numbers)})
+    if stray:
+        raise ValueError(
+            f"{homographies}: homographies into frame(s) {stray[:5]} outside the detections' frames "
+            f"{min(numbers)}..{max(numbers)}; give the homographies of the same sequence"
+        )
+    return [dataclasses.replace(fd, cur_from_prev=cur_from_prev.get(fd.frame)) for fd in frames]
+
+
 def run(args: argparse.Namespace, config: Config) -> int:
-    from wamival.scene.directory import open_scene
-    from wamival.track.detections_io import read_detections_csv
     from wamival.track.evaluate import evaluate_track
     from wamival.track.track_io import write_track_csv
     from wamival.track.tracker import check_start_point, run_tracker, start_from_truth
 
     track_config = config.track
+    if args.tracker is not None:
+        track_config = dataclasses.replace(track_config, tracker=args.tracker)
     if args.steps is not None:
         if args.steps < 1:
             raise ValueError(f"--steps must be >= 1, got {args.steps}")
         track_config = dataclasses.replace(track_config, max_steps=args.steps)
-    scene = open_scene(args.scene_dir)
-    n_frames = len(scene)
-    if not 1 <= args.frame <= n_frames:
-        raise ValueError(f"--frame {args.frame} does not exist; the scene has frames 1..{n_frames}")
-    start_frame = scene.frame(args.frame)
+    if args.all and track_config.tracker != "multi":
+        raise ValueError("--all writes every track of the multi-target tracker; add --tracker multi")
+    if args.homographies and not args.detections:
+        raise ValueError("--homographies goes with --detections CSV; without it the detector estimates them")
+    if args.scene_dir is None:
+        if not args.detections:
+            raise ValueError("give SCENE_DIR, or --detections CSV (and its homographies) to track without one")
+        for flag, given in (("--target-id", args.target_id is not None), ("--plot", args.plot)):
+            if given:
+                raise ValueError(f"{flag} needs SCENE_DIR (its ground truth / frames); give the scene directory")
+    scene = None
+    if args.scene_dir is not None:
+        from wamival.scene.directory import open_scene
+
+        scene = open_scene(args.scene_dir)
+        n_frames = len(scene)
+        if not 1 <= args.frame <= n_frames:
+            raise ValueError(f"--frame {args.frame} does not exist; the scene has frames 1..{n_frames}")
+    start_frame = scene.frame(args.frame) if scene is not None else None
+    start_xy = None
     if args.target_id is not None:
         if start_frame.truth is None:
             raise ValueError(f"frame {args.frame} has no ground truth; start with --start X,Y instead")
         start_xy = start_from_truth({args.frame: start_frame.truth}, args.target_id, args.frame)
-    else:
-        start_xy = check_start_point(parse_point(args.start), scene.shape)
-    last = min(n_frames, args.frame + track_config.max_steps - 1)
+    elif args.start is not None:
+        start_xy = parse_point(args.start)
+        if scene is not None:
+            check_start_point(start_xy, scene.shape)
+    last = args.frame + track_config.max_steps - 1
+    if scene is not None:
+        last = min(len(scene), last)
     if args.detections:
-        detections = read_detections_csv(args.detections)
+        detections = read_detection_stream(args.detections, args.homographies)
+        numbers = [fd.frame for fd in detections]
+        if not numbers[0] <= args.frame <= numbers[-1]:
+            raise ValueError(
+                f"--frame {args.frame} is outside the detections' frames {numbers[0]}..{numbers[-1]} "
+                f"({args.detections}); pick a frame in range"
+            )
     else:
         detections = _detect(scene, config, last, args.models)
-    track = run_tracker(
-        detections, start_xy=start_xy, start_frame=args.frame, config=track_config,
-        frame_shape=scene.shape, target_id=args.target_id,
-    )
+
+    if track_config.tracker == "multi":
+        from wamival.track.multi import run_multi_tracker
+
+        result = run_multi_tracker(detections, config=track_config, last_frame=last)
+        if args.all:
+            from wamival.track.multi_io import write_tracks_csv
+
+            n = write_tracks_csv(args.out, result, first_frame=args.frame, last_frame=last)
+            print(f"wrote {args.out}: {n} confirmed tracks on frames {args.frame}..{last}", file=sys.stderr)
+            return 0
+        holder = result.holder(start_xy, args.frame, max_distance=track_config.hold_distance_px)
+        if holder is None:
+            raise ValueError(
+                f"no multi-target track within {track_config.hold_distance_px:g} px of the start point on frame "
+                f"{args.frame}; start on a later frame (tracks are confirmed after track.confirm_hits "
+                "detections) or raise track.hold_distance_px"
+            )
+        track = result.track(holder, from_frame=args.frame, max_steps=track_config.max_steps,
+                             target_id=args.target_id)
+        what = f"multi-target track {holder}"
+    else:
+        track = run_tracker(
+            detections, start_xy=start_xy, start_frame=args.frame, config=track_config,
+            frame_shape=scene.shape if scene is not None else None, target_id=args.target_id,
+        )
+        what = "track"
     write_track_csv(args.out, track)
 
     truths = None
-    if args.target_id is not None or args.plot:
+    if scene is not None and (args.target_id is not None or args.plot):
         truths = {f: scene.frame(f).truth for f in range(args.frame, args.frame + len(track))}
-    summary = f"{len(track)} steps from frame {args.frame}"
+    summary = f"{what}, {len(track)} steps from frame {args.frame}"
     if track.halted_at is not None:
-        summary += f", halted at step {track.halted_at}"
+        summary += f", {'deleted' if track_config.tracker == 'multi' else 'halted'} at step {track.halted_at}"
     summary += f", {sum(s.coasted for s in track.steps)} coasted"
     if args.target_id is not None and truths is not None and all(t is not None for t in truths.values()):
         ev = evaluate_track(track, truths)

@@ -1,0 +1,130 @@
+"""Tracks CSV: every confirmed track of the multi-target tracker, one row per track per frame.
+
+Columns: ``frame,track_id,x,y,vx,vy,confirmed,detection_key,detection_index,distance,coasted,deleted``.
+x = column, y = row in pixels of that frame; ``confirmed`` is 0 on the steps before the track's
+confirmation (its tentative start), 1 after; ``detection_index`` is -1 and ``detection_key`` empty where
+the track coasted; ``deleted`` is 1 on a track's last row when the tracker deleted it there. Rows are
+sorted by frame, then track id. Only the first four columns are needed to read a file back
+(:func:`read_tracks_csv`), so tracks written by another tracker can be evaluated too.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from wamival.io import atomic_path
+from wamival.track.multi import MultiTrackResult
+
+COLUMNS = (
+    "frame", "track_id", "x", "y", "vx", "vy", "confirmed", "detection_key", "detection_index", "distance",
+    "coasted", "deleted",
+)
+REQUIRED = COLUMNS[:4]
+
+
+def write_tracks_csv(
+    path: str | os.PathLike[str], result: MultiTrackResult, *, first_frame: int | None = None,
+    last_frame: int | None = None,
+) -> int:
+    """Write the steps of every track confirmed at some frame, in frames ``first_frame..last_frame``
+    (default: all), atomically. Returns the number of tracks written."""
+    ids = result.confirmed_ids()
+    written: set[int] = set()
+    with atomic_path(path) as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(COLUMNS)
+        for ft, fd in zip(result.frames, result.detections, strict=True):
+            if (first_frame is not None and ft.frame < first_frame) or (
+                last_frame is not None and ft.frame > last_frame
+            ):
+                continue
+            for k in np.flatnonzero(np.isin(ft.ids, ids)):
+                index = int(ft.detection_index[k])
+                written.add(int(ft.ids[k]))
+                writer.writerow([
+                    ft.frame, int(ft.ids[k]), *(repr(float(v)) for v in ft.mean[k]), int(ft.confirmed[k]),
+                    fd.detections[index].key if index >= 0 else "", index, repr(float(ft.distance[k])),
+                    int(index < 0), int(ft.deleted[k]),
+                ])
+    return len(written)
+
+
+@dataclass(frozen=True, eq=False)
+class TrackRows:
+    """Tracks read from a tracks CSV.
+
+    Attributes
+    ----------
+    frame, track_id : ndarray of shape (n,), int64
+    xy : ndarray of shape (n, 2), float64
+    """
+
+    frame: np.ndarray
+    track_id: np.ndarray
+    xy: np.ndarray
+
+    def at(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
+        """Track ids (k,) and positions (k, 2) on ``frame``."""
+        sel = self.frame == frame
+        return self.track_id[sel], self.xy[sel]
+
+
+def read_tracks_csv(path: str | os.PathLike[str]) -> TrackRows:
+    """Read the columns ``frame,track_id,x,y`` of a tracks CSV (further columns are ignored).
+
+    Raises
+    ------
+    FileNotFoundError
+        When the file does not exist.
+    ValueError
+        On a missing column, a malformed row, a track listed twice on one frame, or frames out of order.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"tracks file {path} does not exist; write it with `wamival track SCENE --all --tracker multi`"
+        )
+    frames, ids, xy = [], [], []
+    with path.open(newline="", encoding="utf-8") as fh:
+        reader = csv.DictReader(fh)
+        missing = [c for c in REQUIRED if c not in (reader.fieldnames or [])]
+        if missing:
+            raise ValueError(
+                f"{path}: missing column(s) {', '.join(missing)}; a tracks file starts with the columns "
+                f"{','.join(REQUIRED)} (one row per track per frame)"
+            )
+        for lineno, row in enumerate(reader, start=2):
+            try:
+                frame, tid = int(row["frame"] or ""), int(row["track_id"] or "")
+                x, y = float(row["x"] or ""), float(row["y"] or "")
+            except (TypeError, ValueError):
+                raise ValueError(
+                    f"{path}: line {lineno} is malformed (frame, track_id integers; x, y numbers): {row}"
+                ) from None
+            if not (np.isfinite(x) and np.isfinite(y)):
+                raise ValueError(f"{path}: line {lineno} has a non-finite x or y: {row}")
+            if frames and frame < frames[-1]:
+                raise ValueError(
+                    f"{path}: line {lineno} is frame {frame} after frame {frames[-1]}; frames out of order, "
+                    "sort the rows by frame"
+                )
+            frames.append(frame)
+            ids.append(tid)
+            xy.append((x, y))
+    if not frames:
+        raise ValueError(f"{path}: no rows; the tracks file is empty")
+    out = TrackRows(np.array(frames, np.int64), np.array(ids, np.int64), np.array(xy, np.float64))
+    keys = out.frame * (out.track_id.max() + 1) + out.track_id
+    if len(np.unique(keys)) != len(keys):
+        dup = np.flatnonzero(np.bincount(np.unique(keys, return_inverse=True)[1]) > 1)[0]
+        first = int(np.flatnonzero(np.unique(keys, return_inverse=True)[1] == dup)[0])
+        raise ValueError(
+            f"{path}: track {out.track_id[first]} has two rows on frame {out.frame[first]}; keep one row per "
+            "track per frame"
+        )
+    return out
