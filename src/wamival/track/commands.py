@@ -1,4 +1,4 @@
-"""``wamival track``: follow one vehicle (or, with the multi-target tracker, every vehicle), write the tracks."""
+"""``wamival track``: follow one vehicle (or, with the multi-target tracker, every one), write the tracks."""
 
 from __future__ import annotations
 
@@ -132,10 +132,14 @@ def run(args: argparse.Namespace, config: Config) -> int:
         raise ValueError("--homographies goes with --detections CSV; without it the detector estimates them")
     if args.scene_dir is None:
         if not args.detections:
-            raise ValueError("give SCENE_DIR, or --detections CSV (and its homographies) to track without one")
+            raise ValueError(
+                "give SCENE_DIR, or --detections CSV (and its homographies) to track without one"
+            )
         for flag, given in (("--target-id", args.target_id is not None), ("--plot", args.plot)):
             if given:
-                raise ValueError(f"{flag} needs SCENE_DIR (its ground truth / frames); give the scene directory")
+                raise ValueError(
+                    f"{flag} needs SCENE_DIR (its ground truth / frames); give the scene directory"
+                )
     scene = None
     if args.scene_dir is not None:
         from wamival.scene.directory import open_scene
@@ -181,8 +185,8 @@ def run(args: argparse.Namespace, config: Config) -> int:
         holder = result.holder(start_xy, args.frame, max_distance=track_config.hold_distance_px)
         if holder is None:
             raise ValueError(
-                f"no multi-target track within {track_config.hold_distance_px:g} px of the start point on frame "
-                f"{args.frame}; start on a later frame (tracks are confirmed after track.confirm_hits "
+                f"no multi-target track within {track_config.hold_distance_px:g} px of the start point on "
+                f"frame {args.frame}; start on a later frame (tracks are confirmed after track.confirm_hits "
                 "detections) or raise track.hold_distance_px"
             )
         track = result.track(holder, from_frame=args.frame, max_steps=track_config.max_steps,
