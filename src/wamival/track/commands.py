@@ -50,6 +50,71 @@ def register(subparsers: Any) -> None:
     parser.add_argument("--plot", metavar="PNG", help="also draw the track over the start frame")
     parser.set_defaults(func=run)
 
+    evaluate = subparsers.add_parser(
+        "evaluate-tracks",
+        help="MOT metrics of a tracks CSV against the scene's ground truth",
+        description=(
+            "Score a tracks CSV (columns frame,track_id,x,y first, e.g. from `wamival track --all`) against "
+            "the moving vehicles of the scene's ground truth: MOTA, MOTP, IDF1, ID switches (motmetrics), "
+            "HOTA (TrackEval), GOSPA and OSPA (Stone Soup). A track matches a vehicle within --max-distance "
+            "px."
+        ),
+    )
+    evaluate.add_argument("scene_dir", metavar="SCENE_DIR", help="scene directory (ground truth)")
+    evaluate.add_argument("tracks", metavar="TRACKS_CSV", help="tracks file")
+    evaluate.add_argument("--max-distance", type=float, metavar="PX",
+                          help="match distance and GOSPA/OSPA cut-off (default: validate.same_location_px)")
+    evaluate.add_argument("--ospa-p", type=float, default=1.0, metavar="P", help="GOSPA/OSPA order p (1)")
+    evaluate.add_argument("--json", action="store_true", help="print the figures as one JSON object")
+    evaluate.set_defaults(func=run_evaluate)
+
+
+def run_evaluate(args: argparse.Namespace, config: Config) -> int:
+    import json
+
+    from wamival.scene.directory import open_scene
+    from wamival.track.mot import evaluate_tracks, require_libraries
+    from wamival.track.multi_io import read_tracks_csv
+
+    require_libraries()
+    distance = config.validate.same_location_px if args.max_distance is None else args.max_distance
+    if not distance > 0:
+        raise ValueError(f"--max-distance must be > 0 px, got {distance}")
+    if not args.ospa_p >= 1:
+        raise ValueError(f"--ospa-p must be >= 1, got {args.ospa_p}")
+    tracks = read_tracks_csv(args.tracks)
+    scene = open_scene(args.scene_dir)
+    last = int(tracks.frame.max())
+    if last > len(scene):
+        raise ValueError(
+            f"{args.tracks} has frame {last} but the scene {args.scene_dir} has frames 1..{len(scene)}; "
+            "evaluate the tracks against the scene they were made on"
+        )
+    truths = [scene.frame(f).truth for f in range(int(tracks.frame.min()), last + 1)]
+    if any(t is None for t in truths):
+        raise ValueError(f"the scene {args.scene_dir} has no ground truth on some frames of {args.tracks}")
+    m = evaluate_tracks(tracks, truths, max_distance=distance, frame_shape=scene.shape, ospa_p=args.ospa_p)
+    if args.json:
+        print(json.dumps(m, sort_keys=True))
+        return 0
+    print(f"{args.tracks}: {int(m['frames'])} frames, {int(m['num_unique_objects'])} moving vehicles, "
+          f"match within {distance:g} px")
+    rows = [
+        ("MOTA", f"{m['mota']:.3f}", "motmetrics"), ("MOTP (px)", f"{m['motp']:.2f}", "motmetrics"),
+        ("IDF1", f"{m['idf1']:.3f}", "motmetrics"),
+        ("ID switches", f"{int(m['num_switches'])}", "motmetrics"),
+        ("false positives", f"{int(m['num_false_positives'])}", "motmetrics"),
+        ("misses", f"{int(m['num_misses'])}", "motmetrics"),
+        ("mostly tracked / lost", f"{int(m['mostly_tracked'])} / {int(m['mostly_lost'])}", "motmetrics"),
+        ("HOTA", f"{m['hota']:.3f}", "TrackEval"), ("DetA / AssA", f"{m['deta']:.3f} / {m['assa']:.3f}",
+                                                     "TrackEval"),
+        (f"GOSPA (c={distance:g}, p={args.ospa_p:g})", f"{m['gospa']:.1f}", "Stone Soup"),
+        ("OSPA", f"{m['ospa']:.2f}", "Stone Soup"),
+    ]
+    for name, value, library in rows:
+        print(f"  {name:<24} {value:>14}   {library}")
+    return 0
+
 
 def parse_point(text: str) -> np.ndarray:
     """``"X,Y"`` as a (2,) float64 array; ``ValueError`` naming the expected form otherwise."""
