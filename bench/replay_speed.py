@@ -13,8 +13,8 @@ equal up to the CNNs' float differences between batch sizes, ~1e-7 px):
 It also times a whole Test(s, k) as a campaign runs it (:func:`wamival.validate.test.run_test`:
 strategy, perturbation search, replay, distances, coverage) against the search plus the recompute, since
 the search is common to both; and a campaign task as a worker runs it
-(:func:`wamival.validate.campaign.run_task`) with the worker's state loaded once
-(:func:`~wamival.validate.campaign.load_worker`: models, replay cache, wrapped networks) against the
+(:func:`wamival.campaign.campaign.run_task`) with the worker's state loaded once
+(:func:`~wamival.campaign.campaign.load_worker`: models, replay cache, wrapped networks) against the
 same task loading that state for every run, as campaigns did before per-worker setup (same record).
 
     python bench/replay_speed.py [--preset small|default] [--steps 20] [--s 5] [--k 3] [--repeat 5]
@@ -46,14 +46,14 @@ def main() -> int:
 
     import torch
 
+    from wamival.campaign.campaign import CampaignTask, WorkerSpec, load_worker, run_task
+    from wamival.campaign.campaign_config import eligible_targets
     from wamival.config import Config
     from wamival.detect.models import load_default_models
     from wamival.detect.pipeline import Detector, replay_detections, run_dr, run_lp
     from wamival.scene.synthetic import make_scene
     from wamival.track.tracker import run_tracker
     from wamival.validate.adversary import Adversary, make_strategy
-    from wamival.validate.campaign import CampaignTask, WorkerSpec, load_worker, run_task
-    from wamival.validate.campaign_config import eligible_targets
     from wamival.validate.records import RunKey
     from wamival.validate.replay import build_cache, replay, replay_frame
     from wamival.validate.test import run_test
@@ -145,9 +145,8 @@ def main() -> int:
         gap = float(np.abs(a.xy - b.xy).max()) if len(a) == len(b) else float("inf")
 
         def whole_test():
-            return run_test(cache, target, args.s, args.k, strategy="miss", norm="linf",
-                            epsilon=config.validate.epsilon, thresholds=(config.validate.threshold,),
-                            distance="max", models=models, config=config, adversary=adversary)
+            return run_test(cache, target, args.s, args.k, strategy=make_strategy("miss"),
+                            adversary=adversary, thresholds=(config.validate.threshold,), distance="max")
 
         test_s, record = timed(whole_test, args.repeat)
         search_s = max(test_s - replay_s, 0.0)

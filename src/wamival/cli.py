@@ -23,7 +23,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "wamival.detect.commands",
     "wamival.track.commands",
     "wamival.dnntest.commands",
-    "wamival.validate.commands",
+    "wamival.campaign.commands",
     "wamival.report.commands",
 )
 

@@ -83,15 +83,17 @@ def campaign_toml(scene_dir: Path, config: Config, targets: int) -> str:
 
 
 def run(args: argparse.Namespace, config: Config) -> int:
+    from wamival.campaign.campaign import describe, prepare_campaign, run_campaign
+    from wamival.campaign.campaign_config import CampaignConfig
+    from wamival.campaign.commands import default_workers
+    from wamival.campaign.executors import LocalExecutor
+    from wamival.campaign.store import STORE_FILENAME, load_store
     from wamival.report import commands as report_commands
+    from wamival.report.answers import q1_sentence, q2_sentence
     from wamival.scene.commands import format_summary
     from wamival.scene.directory import write_scene
     from wamival.scene.synthetic import SyntheticScene
-    from wamival.validate.analysis import analyse, q1_sentence, q2_sentence
-    from wamival.validate.campaign import describe, prepare_campaign, run_campaign
-    from wamival.validate.campaign_config import CampaignConfig
-    from wamival.validate.commands import default_workers
-    from wamival.validate.store import STORE_FILENAME, load_store
+    from wamival.validate.analysis import analyse
 
     if args.targets < 1:
         raise ValueError(f"--targets must be >= 1, got {args.targets}")
@@ -132,7 +134,7 @@ def run(args: argparse.Namespace, config: Config) -> int:
         shutil.rmtree(campaign_dir)
         prepared = prepare_campaign(campaign, config=config, out=campaign_dir, resume=False)
     print(f"demo: campaign {describe(prepared)}; {workers} worker(s)")
-    result = run_campaign(prepared, workers=workers)
+    result = run_campaign(prepared, executor=LocalExecutor(workers))
     s = result.summary
     print(f"demo: {s.done} runs done ({s.failed} failed), {s.skipped} reused; clean run "
           f"{result.cache_s:.0f} s, runs {result.runs_s:.0f} s")

@@ -1,16 +1,20 @@
-"""Atomic file output: a result file is either complete or absent, never half-written."""
+"""Atomic file output (a result file is either complete or absent, never half-written), canonical JSON."""
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+import hashlib
 import json
 import os
 import shutil
 import stat
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 
 @contextlib.contextmanager
@@ -100,3 +104,30 @@ def _remove(path: Path) -> None:
         shutil.rmtree(path)
     elif path.exists() or path.is_symlink():
         path.unlink()
+
+
+def plain_values(value: Any) -> Any:
+    """``value`` as JSON-ready values: dataclasses and mappings as dicts, tuples as lists, paths as text."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return plain_values(dataclasses.asdict(value))
+    if isinstance(value, Mapping):
+        return {str(k): plain_values(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [plain_values(v) for v in value]
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return plain_values(value.tolist())
+    return value
+
+
+def canonical_json(value: Any) -> str:
+    """JSON with sorted keys and no spaces; dataclasses, tuples, paths and NumPy values made plain."""
+    return json.dumps(plain_values(value), sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+def config_hash(config: Any) -> str:
+    """SHA-256 (hex) of :func:`canonical_json` of ``config``."""
+    return hashlib.sha256(canonical_json(config).encode("utf-8")).hexdigest()

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from wamival.campaign.store import load_store
 from wamival.cli import main
-from wamival.validate.store import load_store
 
 GRID = """
 targets = [10, 11]
@@ -112,9 +112,9 @@ def test_grid_outside_the_track_and_missing_directories(scene_dir: Path, tmp_pat
 
 
 def test_resume_with_a_store_of_another_config_is_refused(scene_dir: Path, tmp_path: Path, capsys) -> None:
+    from wamival.campaign.campaign import prepare_campaign
+    from wamival.campaign.campaign_config import CampaignConfig
     from wamival.config import Config
-    from wamival.validate.campaign import prepare_campaign
-    from wamival.validate.campaign_config import CampaignConfig
 
     out = tmp_path / "out"
     first = CampaignConfig.from_toml(_toml(tmp_path / "a.toml", scene_dir))

@@ -91,7 +91,7 @@ def run_golden_campaign(root: Path) -> list[dict[str, Any]]:
 
 
 def _store_records(out: Path) -> list[Any]:
-    from wamival.validate.store import load_store
+    from wamival.campaign.store import load_store
 
     with load_store(out / "results.sqlite") as store:
         return store.records()

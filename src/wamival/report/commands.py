@@ -64,9 +64,9 @@ def frame_source(config: Any, records: list) -> Any:
 
 
 def run(args: argparse.Namespace, config: Config) -> int:
+    from wamival.campaign.store import STORE_FILENAME, load_store
     from wamival.report.html import write_report
     from wamival.validate.analysis import Q2_TOLERANCE, analyse
-    from wamival.validate.store import STORE_FILENAME, load_store
 
     target = Path(args.dir)
     store_path = target if target.is_file() else target / STORE_FILENAME

@@ -29,15 +29,8 @@ import numpy as np
 from wamival import __version__
 from wamival.io import atomic_directory
 from wamival.report import plots
-from wamival.validate.analysis import (
-    Analysis,
-    Setting,
-    analyse,
-    distance_unit,
-    q1_sentence,
-    q2_sentence,
-    setting_label,
-)
+from wamival.report.answers import q1_sentence, q2_sentence, setting_label
+from wamival.validate.analysis import Analysis, Setting, analyse, distance_unit
 from wamival.validate.distance import DISTANCE_NAMES
 from wamival.validate.records import RunRecord
 

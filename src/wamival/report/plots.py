@@ -13,7 +13,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from wamival.check import check_array, check_image
-from wamival.validate.analysis import ConvergenceCase, HeatMap, setting_label
+from wamival.report.answers import setting_label
+from wamival.validate.analysis import ConvergenceCase, HeatMap
 
 ORIGINAL_COLOUR = "#1a9e3a"
 ATTACKED_COLOUR = "#d62728"

@@ -239,7 +239,7 @@ def clean_tracks(detections: Mapping[int, FrameDetections], start_points: Mappin
 
 def cache_key(*parts: Any) -> str:
     """A SHA-256 over the canonical JSON of what a cache was built from (scene, models, config, ...)."""
-    from wamival.validate.store import config_hash
+    from wamival.io import config_hash
 
     return config_hash(list(parts))
 

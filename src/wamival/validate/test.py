@@ -24,10 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from wamival.config import Config
-from wamival.detect.models import DetectorModels
 from wamival.track.tracker import resume_track
-from wamival.validate.adversary import Adversary, make_strategy, perturbation_norms
+from wamival.validate.adversary import Adversary, Strategy, perturbation_norms
 from wamival.validate.records import RunKey, RunRecord
 from wamival.validate.replay import ReplayCache, replay, replay_frame
 
@@ -38,17 +36,11 @@ def run_test(
     s: int,
     k: int,
     *,
-    strategy: str,
-    norm: str,
-    epsilon: float,
+    strategy: Strategy,
+    adversary: Adversary,
     thresholds: Sequence[float],
     distance: str,
-    models: DetectorModels,
-    config: Config,
-    engine: str = "auto",
-    criterion: str = "nc",
     same_location_px: float | None = None,
-    adversary: Adversary | None = None,
 ) -> RunRecord:
     """Run Test(s, k) on ``target``'s clean track in ``cache``.
 
@@ -59,24 +51,19 @@ def run_test(
         Ground-truth vehicle id of the track.
     s, k : int
         First attacked step (1-based step of the track) and number of attacked steps.
-    strategy : str
-        ``miss``, ``decoy`` or ``shift``.
-    norm : str
-        ``linf``, ``l2`` or ``l0``.
-    epsilon : float
-        Budget epsilon_0 per window in the normalised input space (window / 255; L_0: elements).
+    strategy : Strategy
+        Which windows of a frame to attack, towards what goal (:func:`~wamival.validate.adversary.
+        make_strategy` builds one by name: ``miss``, ``decoy`` or ``shift``).
+    adversary : Adversary
+        The perturbation search with its settings (norm, budget epsilon_0, engine, coverage criterion),
+        its models and configuration: the replay runs the same models under the same configuration.
+        One adversary may serve many runs of the same setting (its networks wrapped once).
     thresholds : sequence of float
         Thresholds E of the verdicts ``distance > E``.
     distance : str
         ``sum``, ``mean``, ``max`` or ``count``.
-    models : DetectorModels
-    config : Config
-    engine, criterion : str
-        The generator's engine (``auto``: by norm) and the coverage criterion measured.
     same_location_px : float, optional
-        Epsilon of the epsilon-count (default ``config.validate.same_location_px``).
-    adversary : Adversary, optional
-        Reuse one (its networks wrapped once) across runs with the same norm and epsilon.
+        Epsilon of the epsilon-count (default ``validate.same_location_px`` of the adversary's config).
 
     Returns
     -------
@@ -86,15 +73,13 @@ def run_test(
         attacked and how it went, the per-layer coverage and timings.
     """
     t0 = time.perf_counter()
-    key = RunKey(int(target), int(s), int(k), strategy, norm, float(epsilon))
+    adv, strat = adversary, strategy
+    models, config = adv.models, adv.config
+    key = RunKey(int(target), int(s), int(k), strat.name, adv.norm, float(adv.epsilon))
     if s + k - 1 > cache.steps:
         raise ValueError(f"Test(s={s}, k={k}) attacks steps {s}..{s + k - 1} but the tracks have "
                          f"{cache.steps} steps; lower s or k")
     same = config.validate.same_location_px if same_location_px is None else same_location_px
-    strat = make_strategy(strategy)
-    adv = adversary or Adversary(models, config, norm, float(epsilon), engine=engine, criterion=criterion)
-    if adv.norm != norm or adv.epsilon != float(epsilon):
-        raise ValueError("the adversary given was made for another norm or epsilon")
     clean = cache.track(target)
     first = cache.frame_of_step(s)
     perturbed: dict[int, dict[str, dict[int, np.ndarray]]] = {}

@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
+from wamival.campaign.store import STORE_FILENAME, open_store
 from wamival.validate.records import RunKey, RunRecord
-from wamival.validate.store import STORE_FILENAME, open_store
 
 STEPS = 12
 

@@ -7,11 +7,11 @@ import cv2
 import numpy as np
 import pytest
 
+from wamival.campaign.store import STORE_FILENAME, load_store, open_store
 from wamival.cli import main
 from wamival.report import plots
 from wamival.report.html import write_report
 from wamival.validate.analysis import analyse, heat_map
-from wamival.validate.store import STORE_FILENAME, load_store, open_store
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

@@ -10,8 +10,6 @@ from wamival.validate.analysis import (
     convergence_case,
     heat_map,
     monotonicity,
-    q1_sentence,
-    q2_sentence,
 )
 from wamival.validate.records import RunKey, RunRecord
 
@@ -112,11 +110,6 @@ def test_monotonicity_finds_test_9_2_above_test_9_3():
     assert m.grid_less == ((9, 2, 12.0, 7.0),)
     ref = stats.binomtest(1, 4).proportion_ci(confidence_level=0.95, method="wilson")
     assert (m.low, m.high) == pytest.approx((ref.low, ref.high))
-    sentence = q2_sentence(m)
-    assert "in 1 of 4 pairs (25 %" in sentence
-    assert "target 1, Test(9,2) = 20.0 px > Test(9,3) = 8.0 px" in sentence
-    assert "by more than 0.5 px" in sentence
-    assert "does not always deviate more" in sentence
 
 
 def test_monotonicity_does_not_count_drops_within_the_tolerance():
@@ -133,8 +126,6 @@ def test_monotonicity_does_not_count_drops_within_the_tolerance():
     assert [(c.target, c.value_k, c.value_k_plus_1) for c in m.cases] == [(2, 30.0, 29.0)]
     # grid means: 75.0 -> 74.4, a 0.6 px drop, above the tolerance
     assert m.grid_less == ((5, 2, 75.0, pytest.approx(74.4)),)
-    sentence = q2_sentence(m)
-    assert "in 1 of 2 pairs" in sentence and "(1 pair was equal within 0.5 px and not counted" in sentence
     # without a tolerance every strict decrease counts; with 1 px neither the pairs nor the means do
     strict = monotonicity(records, setting=SETTING, distance="max", tolerance=0.0)
     assert (strict.less, strict.ties) == (2, 0)
@@ -151,7 +142,6 @@ def test_q2_tolerance_is_in_steps_under_count():
     records = [make_record(1, 2, 1, [0, 5, 5, 5, 0]), make_record(1, 2, 2, [0, 5, 5, 0, 0])]
     m = monotonicity(records, setting=SETTING, distance="count")
     assert (m.pairs, m.less) == (1, 1)
-    assert "by more than 0.5 steps" in q2_sentence(m)
 
 
 def test_analyse_end_to_end():
@@ -173,10 +163,6 @@ def test_analyse_end_to_end():
     assert (q1.runs, q1.deviated, q1.judged, q1.converged) == (4, 3, 3, 2)
     assert q1.median_steps == 1.5 and q1.max_steps == 2
     assert q1.mean_last_over_max == pytest.approx((0 + 2 / 3 + 0.5 / 9) / 3)
-    sentence = q1_sentence(q1)
-    assert "3 of 4 attacked tracks deviated by more than 1 px" in sentence
-    assert "2 (67 %" in sentence and "median of 1.5 steps" in sentence
-    assert "mostly absorbs" in sentence
     (cov,) = a.coverage
     assert (cov.runs, cov.minimum, cov.maximum) == (3, 0.2, 0.6) and cov.mean == pytest.approx(0.4)
     assert a.failures == ((RunKey(3, 2, 1, "miss", "linf", 0.1), "RuntimeError: no window"),)
@@ -184,8 +170,3 @@ def test_analyse_end_to_end():
     other = analyse(records, distance="count", thresholds=[0.5, 2.5], method="clopper-pearson")
     assert [(v.threshold, v.violated) for v in other.violations] == [(0.5, 3), (2.5, 2)]  # counts 1, 4, 3, 0
     assert not math.isnan(other.violations[0].low)
-
-
-def test_q1_sentence_without_deviation():
-    a = analyse([make_record(1, 2, 1, [0, 0.5, 0])])
-    assert "none of the 1 attacked tracks deviated" in q1_sentence(a.convergence[0])

@@ -5,15 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from wamival.validate.adversary import Adversary, engine_for
+from wamival.validate.adversary import Adversary, Shift, engine_for, make_strategy
 from wamival.validate.test import run_test
 
 
-def _run(tiny_replay, target=10, s=3, k=2, **kw):
-    opts = dict(strategy="miss", norm="linf", epsilon=0.1, thresholds=(1.0, 1000.0), distance="max")
-    opts.update(kw)
-    return run_test(tiny_replay.cache, target, s, k, models=tiny_replay.models, config=tiny_replay.config,
-                    **opts)
+def _run(tiny_replay, target=10, s=3, k=2, *, strategy="miss", norm="linf", epsilon=0.1,
+         thresholds=(1.0, 1000.0), **adversary):
+    attack = Adversary(tiny_replay.models, tiny_replay.config, norm, epsilon, **adversary)
+    return run_test(tiny_replay.cache, target, s, k, strategy=make_strategy(strategy), adversary=attack,
+                    thresholds=thresholds, distance="max")
 
 
 def test_miss_attacks_k_steps_within_the_budget(tiny_replay) -> None:
@@ -95,24 +95,10 @@ def test_shift_moves_the_regressed_peak(tiny_replay) -> None:
     assert divmod(attack.new_cell, g) != divmod(old.peak, g)
 
 
-@pytest.mark.slow
-def test_a_campaign_worker_gives_the_records_of_fresh_runs_in_any_order(tiny_replay) -> None:
-
-    from wamival.validate.campaign import CampaignTask, WorkerSpec, load_worker, run_task
-    from wamival.validate.records import RunKey
-
-    keys = [RunKey(10, 3, 2, "miss", "linf", 0.1), RunKey(11, 2, 3, "miss", "linf", 0.1),
-            RunKey(10, 2, 1, "miss", "l2", 2.0)]
-    fresh = {k: _run(tiny_replay, k.target, k.s, k.k, norm=k.norm, epsilon=k.epsilon,
-                     thresholds=(1.0, 20.0), criterion="nc") for k in keys}
-    spec = WorkerSpec(str(tiny_replay.cache.directory), None, tiny_replay.config.to_dict(), threads=1)
-    worker = load_worker(spec)
-    assert set(worker.wrappers) == {"dr", "lp"}  # wrapped once, at load
-    wrappers = dict(worker.wrappers)
-    for order in (keys, keys[::-1]):
-        for k in order:
-            task = CampaignTask(k, (1.0, 20.0), "max", tiny_replay.config.validate.same_location_px,
-                                "auto", "nc")
-            record = run_task(worker, task)
-            assert record.same_results(fresh[k])
-    assert all(worker.wrappers[n] is wrappers[n] for n in wrappers)
+def test_the_record_names_the_strategy_and_the_adversarys_setting(tiny_replay) -> None:
+    attack = Adversary(tiny_replay.models, tiny_replay.config, "l2", 2.0)
+    r = run_test(tiny_replay.cache, 11, 2, 1, strategy=Shift(shift_cells=3), adversary=attack,
+                 thresholds=(5.0,), distance="mean", same_location_px=3.0)
+    assert (r.key.strategy, r.key.norm, r.key.epsilon) == ("shift", "l2", 2.0)
+    assert r.distance == "mean" and r.distances.epsilon == 3.0
+    assert r.extra["engine"] == "gradient" and r.extra["criterion"] == "nc"

@@ -1,14 +1,14 @@
 import numpy as np
 import pytest
 
-from wamival.config import ValidateConfig
-from wamival.types import GroundTruth
-from wamival.validate.campaign_config import (
+from wamival.campaign.campaign_config import (
     CampaignConfig,
     eligible_targets,
     resolve_targets,
     validate_campaign,
 )
+from wamival.config import ValidateConfig
+from wamival.types import GroundTruth
 
 
 @pytest.fixture

@@ -8,13 +8,21 @@ from pathlib import Path
 
 import pytest
 
-from wamival.validate.executors import call_task, run_tasks
+from wamival.campaign.executors import (
+    Executor,
+    LocalExecutor,
+    RayExecutor,
+    TaskOutcome,
+    call_task,
+    make_executor,
+    run_tasks,
+)
+from wamival.campaign.runner import run_into_store
+from wamival.campaign.store import load_store, open_store
 from wamival.validate.records import RunKey
-from wamival.validate.runner import run_into_store
-from wamival.validate.store import load_store, open_store
 
 sys.path.insert(0, str(Path(__file__).parent))
-import _validate_tasks as tasks_module  # noqa: E402
+import _campaign_tasks as tasks_module  # noqa: E402
 
 HERE = Path(__file__).parent
 
@@ -35,8 +43,8 @@ def _check_same(a, b):
 
 def test_in_process_run_streams_results_and_records_failures():
     seen = []
-    outcomes = run_tasks(tasks_module.synthetic_run, tasks_module.grid(), workers=1, on_result=seen.append,
-                         show_progress=False)
+    outcomes = run_tasks(tasks_module.synthetic_run, tasks_module.grid(), executor=LocalExecutor(1),
+                         on_result=seen.append, show_progress=False)
     assert seen == outcomes and len(outcomes) == 27
     failures = [o for o in outcomes if not o.ok]
     assert [o.task for o in failures] == [RunKey(3, 4, 2, "miss", "linf", 0.1)]
@@ -46,8 +54,8 @@ def test_in_process_run_streams_results_and_records_failures():
 
 def test_process_pool_gives_the_in_process_results():
     grid = tasks_module.grid()[:10] + [RunKey(3, 4, 2, "miss", "linf", 0.1)]
-    serial = run_tasks(tasks_module.synthetic_run, grid, workers=1, show_progress=False)
-    pooled = run_tasks(tasks_module.synthetic_run, grid, workers=2, show_progress=False)
+    serial = run_tasks(tasks_module.synthetic_run, grid, executor=LocalExecutor(1), show_progress=False)
+    pooled = run_tasks(tasks_module.synthetic_run, grid, executor=LocalExecutor(2), show_progress=False)
     _check_same(_by_key(serial), _by_key(pooled))
 
 
@@ -56,17 +64,54 @@ def test_on_result_error_stops_the_run():
         raise RuntimeError("store full")
 
     with pytest.raises(RuntimeError, match="store full"):
-        run_tasks(tasks_module.synthetic_run, tasks_module.grid()[:4], workers=2, on_result=refuse,
-                  show_progress=False)
+        run_tasks(tasks_module.synthetic_run, tasks_module.grid()[:4], executor=LocalExecutor(2),
+                  on_result=refuse, show_progress=False)
 
 
 def test_bad_arguments():
     with pytest.raises(ValueError, match="executor must be one of local, ray"):
-        run_tasks(abs, [1], executor="dask")
+        make_executor("dask")
+    for bad in (0, True, 1.5):
+        with pytest.raises(ValueError, match="workers must be an integer >= 1"):
+            LocalExecutor(bad)
     with pytest.raises(ValueError, match="workers must be an integer >= 1"):
-        run_tasks(abs, [1], workers=0)
+        RayExecutor(0)
     with pytest.raises(ValueError, match="ray_address is for executor='ray'"):
-        run_tasks(abs, [1], ray_address="10.0.0.1:6379")
+        make_executor("local", ray_address="10.0.0.1:6379")
+
+
+def test_make_executor_builds_the_named_one():
+    local = make_executor("local", workers=3)
+    assert isinstance(local, LocalExecutor) and local.workers == 3
+    ray_executor = make_executor("ray", workers=2, ray_address="10.0.0.1:6379")
+    assert isinstance(ray_executor, RayExecutor) and (ray_executor.workers, ray_executor.address) == (
+        2, "10.0.0.1:6379")
+
+
+class _Reversed(Executor):
+    """An executor of the role's one verb only: every task in this process, last first."""
+
+    name = "reversed"
+
+    def map(self, fn, tasks, deliver, *, setup=None, setup_arg=None):
+        context = None if setup is None else setup(setup_arg)
+        for task in reversed(tasks):
+            deliver(call_task(fn if setup is None else lambda t: fn(context, t), task))
+
+
+def test_any_executor_of_the_role_fills_the_same_store(tmp_path):
+    with open_store(tmp_path / "a.sqlite", tasks_module.CONFIG, resume=False) as store:
+        run_into_store(store, tasks_module.grid(), tasks_module.synthetic_run, key_of=lambda k: k,
+                       show_progress=False)
+    with open_store(tmp_path / "b.sqlite", tasks_module.CONFIG, resume=False) as store:
+        summary = run_into_store(store, tasks_module.grid(), tasks_module.synthetic_run, key_of=lambda k: k,
+                                 executor=_Reversed(), show_progress=False)
+    assert (summary.done, summary.failed) == (27, 1)
+    assert _rows_without_times(tmp_path / "a.sqlite") == _rows_without_times(tmp_path / "b.sqlite")
+    outcomes = run_tasks(tasks_module.contextual_run, tasks_module.grid()[:3], executor=_Reversed(),
+                         setup=tasks_module.make_context, setup_arg=0.5, show_progress=False)
+    assert [o.task for o in outcomes] == tasks_module.grid()[:3][::-1]
+    assert all(isinstance(o, TaskOutcome) and o.ok for o in outcomes)
 
 
 def test_call_task_times_the_call():
@@ -80,15 +125,15 @@ def test_ray_gives_the_local_results():
     import ray
 
     grid = tasks_module.grid()
-    local = run_tasks(tasks_module.synthetic_run, grid, workers=1, show_progress=False)
+    local = run_tasks(tasks_module.synthetic_run, grid, executor=LocalExecutor(1), show_progress=False)
     assert not ray.is_initialized()
-    on_ray = run_tasks(tasks_module.synthetic_run, grid, executor="ray", workers=2, show_progress=False)
+    on_ray = run_tasks(tasks_module.synthetic_run, grid, executor=RayExecutor(2), show_progress=False)
     assert not ray.is_initialized()  # the instance started for the run is shut down again
     _check_same(_by_key(local), _by_key(on_ray))
     here = run_tasks(tasks_module.contextual_run, grid, setup=tasks_module.make_context, setup_arg=0.5,
-                     workers=1, show_progress=False)
+                     executor=LocalExecutor(1), show_progress=False)
     actors = run_tasks(tasks_module.contextual_run, grid, setup=tasks_module.make_context, setup_arg=0.5,
-                       executor="ray", workers=2, show_progress=False)
+                       executor=RayExecutor(2), show_progress=False)
     assert not ray.is_initialized()
     _check_same(_check_contextual(here, 1), _check_contextual(actors, 2))
 
@@ -116,11 +161,11 @@ def _check_contextual(outcomes, most_contexts):
 
 def test_setup_builds_one_context_per_worker_with_the_same_results():
     grid = tasks_module.grid()
-    plain = _by_key(run_tasks(tasks_module.synthetic_run, grid, workers=1, show_progress=False))
+    plain = _by_key(run_tasks(tasks_module.synthetic_run, grid, show_progress=False))
     here = _check_contextual(run_tasks(tasks_module.contextual_run, grid, setup=tasks_module.make_context,
-                                       setup_arg=0.5, workers=1, show_progress=False), 1)
+                                       setup_arg=0.5, executor=LocalExecutor(1), show_progress=False), 1)
     pooled = _check_contextual(run_tasks(tasks_module.contextual_run, grid, setup=tasks_module.make_context,
-                                         setup_arg=0.5, workers=2, show_progress=False), 2)
+                                         setup_arg=0.5, executor=LocalExecutor(2), show_progress=False), 2)
     _check_same(here, pooled)
     assert set(here) == set(plain)
     for key, outcome in plain.items():
@@ -134,9 +179,9 @@ def test_a_failing_setup_fails_the_tasks_of_its_worker():
     keys = tasks_module.grid()[:3]
     with pytest.raises(ValueError, match="could not convert"):
         run_tasks(tasks_module.contextual_run, keys, setup=tasks_module.make_context, setup_arg="x",
-                  workers=1, show_progress=False)
+                  executor=LocalExecutor(1), show_progress=False)
     outcomes = run_tasks(tasks_module.contextual_run, keys, setup=tasks_module.make_context,
-                         setup_arg="x", workers=2, show_progress=False)
+                         setup_arg="x", executor=LocalExecutor(2), show_progress=False)
     assert len(outcomes) == 3 and not any(o.ok for o in outcomes)
 
 
@@ -159,7 +204,7 @@ def test_killed_campaign_resumes_to_the_uninterrupted_store(tmp_path):
 
     killed = tmp_path / "killed.sqlite"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")]))
-    script = [sys.executable, str(HERE / "_validate_tasks.py"), str(killed), "2"]
+    script = [sys.executable, str(HERE / "_campaign_tasks.py"), str(killed), "2"]
     proc = subprocess.Popen(script + ["new"], env=env, start_new_session=True)
     deadline = time.monotonic() + 60
     count = 0

@@ -11,9 +11,10 @@ import zlib
 
 import numpy as np
 
+from wamival.campaign.executors import LocalExecutor
+from wamival.campaign.runner import run_into_store
+from wamival.campaign.store import open_store
 from wamival.validate.records import RunKey, RunRecord
-from wamival.validate.runner import run_into_store
-from wamival.validate.store import open_store
 
 CONFIG = {"campaign": "synthetic", "steps": 12, "thresholds": [5.0, 20.0], "distance": "max"}
 
@@ -61,7 +62,7 @@ def slow_synthetic_run(key: RunKey) -> RunRecord:
 
 def campaign(path: str, workers: int, resume: bool) -> None:
     with open_store(path, CONFIG, resume=resume) as store:
-        run_into_store(store, grid(), slow_synthetic_run, key_of=lambda k: k, workers=workers,
+        run_into_store(store, grid(), slow_synthetic_run, key_of=lambda k: k, executor=LocalExecutor(workers),
                        show_progress=False)
 
 

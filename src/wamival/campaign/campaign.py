@@ -1,12 +1,13 @@
 """A validation campaign end to end: check, clean run into the replay cache, every Test(s, k), the store.
 
 :func:`prepare_campaign` does everything that can fail on bad input before any work: it reads the scene
-and its ground truth, checks the campaign against them (:func:`~wamival.validate.campaign_config.
+and its ground truth, checks the campaign against them (:func:`~wamival.campaign.campaign_config.
 validate_campaign`), loads the models and opens the results store (``--resume`` with a store of another
 configuration is refused here). :func:`run_campaign` then builds (or reuses) the replay cache in
 ``OUT/cache`` with one detector pass over the scene, and runs every (target, strategy, norm, epsilon,
 s, k) as an independent task over that read-only cache with
-:func:`~wamival.validate.runner.run_into_store`: local processes or Ray, one committed record per run.
+:func:`~wamival.campaign.runner.run_into_store` on an executor (local processes or Ray,
+:mod:`wamival.campaign.executors`), one committed record per run.
 Each worker loads the models, the cache and the wrapped networks once (:class:`CampaignWorker`, built
 by :func:`load_worker` as the executor's per-worker ``setup``), not once per run.
 
@@ -27,11 +28,12 @@ from typing import Any
 
 import numpy as np
 
+from wamival.campaign.campaign_config import CampaignConfig, validate_campaign
+from wamival.campaign.executors import Executor, LocalExecutor
+from wamival.campaign.runner import RunSummary, run_into_store
+from wamival.campaign.store import STORE_FILENAME, ResultsStore, open_store
 from wamival.config import Config
-from wamival.validate.campaign_config import CampaignConfig, validate_campaign
 from wamival.validate.records import RunKey, RunRecord
-from wamival.validate.runner import RunSummary, run_into_store
-from wamival.validate.store import STORE_FILENAME, ResultsStore, open_store
 
 CACHE_DIRNAME = "cache"
 
@@ -73,8 +75,8 @@ class CampaignWorker:
     """One worker's read-only state, loaded once and reused for every run the worker is given.
 
     The executor builds it once per worker with :func:`load_worker` (``setup`` of
-    :func:`~wamival.validate.executors.run_tasks`: in this process, as a pool initializer, or in a Ray
-    actor) and passes it to :func:`run_task`. It holds the configuration, the detector models, the
+    :meth:`~wamival.campaign.executors.Executor.map`: in this process, as a pool initializer, or in a
+    Ray actor) and passes it to :func:`run_task`. It holds the configuration, the detector models, the
     replay cache (the clean detections and tracks) and the networks wrapped for the test generator;
     each run still gets its own :class:`~wamival.validate.adversary.Adversary` (its engine and random
     state fresh), so a run's record does not depend on which runs the worker did before.
@@ -112,14 +114,14 @@ def load_worker(spec: WorkerSpec) -> CampaignWorker:
 
 def run_task(worker: CampaignWorker, task: CampaignTask) -> RunRecord:
     """Run one Test(s, k) on a worker's loaded state: attack, replay, measure."""
+    from wamival.validate.adversary import make_strategy
     from wamival.validate.test import run_test
 
     k = task.key
     adversary = worker.adversary(k.norm, k.epsilon, engine=task.engine, criterion=task.criterion)
-    return run_test(worker.cache, k.target, k.s, k.k, strategy=k.strategy, norm=k.norm, epsilon=k.epsilon,
-                    thresholds=task.thresholds, distance=task.distance, models=worker.models,
-                    config=worker.config, engine=task.engine, criterion=task.criterion,
-                    same_location_px=task.same_location_px, adversary=adversary)
+    return run_test(worker.cache, k.target, k.s, k.k, strategy=make_strategy(k.strategy),
+                    adversary=adversary, thresholds=task.thresholds, distance=task.distance,
+                    same_location_px=task.same_location_px)
 
 
 @dataclass
@@ -231,25 +233,28 @@ class CampaignResult:
 def run_campaign(
     prepared: PreparedCampaign,
     *,
-    executor: str = "local",
-    workers: int = 1,
-    ray_address: str | None = None,
+    executor: Executor | None = None,
     retry_failed: bool = False,
     show_progress: bool | None = None,
 ) -> CampaignResult:
-    """Build or reuse the replay cache, then run every pending run into the store (closing it)."""
+    """Build or reuse the replay cache, then run every pending run into the store (closing it).
+
+    The runs go to ``executor`` (default: this process); a worker runs torch on one thread when the
+    executor runs several at once, else on two.
+    """
     c = prepared.campaign
+    executor = LocalExecutor(1) if executor is None else executor
     try:
         t0 = time.perf_counter()
         cache = cache_for(prepared, show_progress=show_progress)
         t1 = time.perf_counter()
         spec = WorkerSpec(str(cache.directory), c.models, prepared.config.to_dict(),
-                          threads=1 if workers > 1 else 2)
+                          threads=1 if executor.workers > 1 else 2)
         tasks = [CampaignTask(key, tuple(c.thresholds), c.distance, c.same_location_px, c.engine, c.criterion)
                  for key in c.run_keys(prepared.targets)]
         summary = run_into_store(prepared.store, tasks, run_task, key_of=task_key, setup=load_worker,
-                                 setup_arg=spec, executor=executor, workers=workers, ray_address=ray_address,
-                                 retry_failed=retry_failed, show_progress=show_progress)
+                                 setup_arg=spec, executor=executor, retry_failed=retry_failed,
+                                 show_progress=show_progress)
         return CampaignResult(summary, len(tasks), prepared.store.path, t1 - t0, time.perf_counter() - t1)
     finally:
         prepared.store.close()

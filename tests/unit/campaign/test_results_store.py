@@ -3,8 +3,9 @@ import sqlite3
 import numpy as np
 import pytest
 
+from wamival.campaign.store import load_store, open_store
+from wamival.io import canonical_json, config_hash
 from wamival.validate.records import RunKey, RunRecord
-from wamival.validate.store import canonical_json, config_hash, load_store, open_store
 
 CONFIG = {"scene": "scenes/a", "steps": 30, "starts": [5, 6], "thresholds": [50.0]}
 

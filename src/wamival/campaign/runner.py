@@ -1,7 +1,7 @@
 """Run the pending runs of a campaign into its results store, one committed record at a time.
 
 This is the resumable loop of a campaign: skip the keys already in the store, run the rest with
-:func:`wamival.validate.executors.run_tasks`, and write each record (or the failure record of a task
+:func:`wamival.campaign.executors.run_tasks`, and write each record (or the failure record of a task
 that raised) as soon as it arrives. Killing the process at any point loses only the runs in flight.
 """
 
@@ -12,9 +12,9 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
-from wamival.validate.executors import TaskOutcome, run_tasks
+from wamival.campaign.executors import Executor, TaskOutcome, run_tasks
+from wamival.campaign.store import ResultsStore
 from wamival.validate.records import RunKey, RunRecord
-from wamival.validate.store import ResultsStore
 
 T = TypeVar("T")
 
@@ -36,9 +36,7 @@ def run_into_store(
     key_of: Callable[[T], RunKey],
     setup: Callable[[Any], Any] | None = None,
     setup_arg: Any = None,
-    executor: str = "local",
-    workers: int = 1,
-    ray_address: str | None = None,
+    executor: Executor | None = None,
     retry_failed: bool = False,
     show_progress: bool | None = None,
 ) -> RunSummary:
@@ -57,9 +55,9 @@ def run_into_store(
         The run key of a task.
     setup, setup_arg
         A worker's context, built once per worker (see
-        :func:`~wamival.validate.executors.run_tasks`); not built when nothing is pending.
-    executor, workers, ray_address
-        As for :func:`~wamival.validate.executors.run_tasks`.
+        :meth:`~wamival.campaign.executors.Executor.map`); not built when nothing is pending.
+    executor : Executor, optional
+        Where the runs run (default: this process).
     retry_failed : bool
         Run again the tasks whose stored record is a failure (their row is replaced).
     """
@@ -87,6 +85,6 @@ def run_into_store(
         counts["done"] += 1
         counts["failed"] += 0 if record.ok else 1
 
-    run_tasks(fn, pending, setup=setup, setup_arg=setup_arg, executor=executor, workers=workers,
-              on_result=write, ray_address=ray_address, show_progress=show_progress)
+    run_tasks(fn, pending, executor=executor, setup=setup, setup_arg=setup_arg, on_result=write,
+              show_progress=show_progress)
     return RunSummary(skipped=len(task_list) - len(pending), done=counts["done"], failed=counts["failed"])

@@ -38,22 +38,23 @@ def default_workers() -> int:
 
 
 def run(args: argparse.Namespace, config: Config) -> int:
-    from wamival.validate.campaign import describe, prepare_campaign, run_campaign
-    from wamival.validate.campaign_config import CampaignConfig
+    from wamival.campaign.campaign import describe, prepare_campaign, run_campaign
+    from wamival.campaign.campaign_config import CampaignConfig
+    from wamival.campaign.executors import make_executor
 
     workers = default_workers() if args.workers is None else args.workers
     if workers < 1:
         raise ValueError(f"--workers must be >= 1, got {workers}")
     if args.ray_address is not None and args.executor != "ray":
         raise ValueError("--ray-address needs --executor ray")
+    executor = make_executor(args.executor, workers=workers, ray_address=args.ray_address)
     if args.retry_failed and not args.resume:
         raise ValueError("--retry-failed continues a campaign: add --resume")
     campaign = CampaignConfig.from_toml(args.campaign, defaults=config.validate)
     start = time.perf_counter()
     prepared = prepare_campaign(campaign, config=config, out=args.out, resume=args.resume)
     print(f"campaign: {describe(prepared)}")
-    result = run_campaign(prepared, executor=args.executor, workers=workers, ray_address=args.ray_address,
-                          retry_failed=args.retry_failed)
+    result = run_campaign(prepared, executor=executor, retry_failed=args.retry_failed)
     s = result.summary
     print(f"campaign: {s.done} runs done ({s.failed} failed), {s.skipped} already in the store, of "
           f"{result.total}; clean run {result.cache_s:.1f} s, runs {result.runs_s:.1f} s, total "

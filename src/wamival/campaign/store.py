@@ -21,9 +21,7 @@ resumed campaign what to skip. Only the parent process writes; workers return re
 
 from __future__ import annotations
 
-import dataclasses
 import datetime as _dt
-import hashlib
 import json
 import sqlite3
 from collections.abc import Iterator, Mapping
@@ -33,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from wamival import __version__
+from wamival.io import canonical_json, config_hash, plain_values
 from wamival.validate.distance import TrackDistances
 from wamival.validate.records import RunKey, RunRecord
 
@@ -82,32 +81,6 @@ _RESULT_COLUMNS: tuple[str, ...] = (
     "linf", "l2", "l0", "n_perturbed", "coverage", "wall_s", "finished_at", "tracks",
 )
 ALL_COLUMNS: tuple[str, ...] = KEY_COLUMNS + _RESULT_COLUMNS
-
-
-def _plain(value: Any) -> Any:
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return _plain(dataclasses.asdict(value))
-    if isinstance(value, Mapping):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, Path):
-        return str(value)
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return _plain(value.tolist())
-    return value
-
-
-def canonical_json(value: Any) -> str:
-    """JSON with sorted keys and no spaces; dataclasses, tuples, paths and NumPy values made plain."""
-    return json.dumps(_plain(value), sort_keys=True, separators=(",", ":"), allow_nan=False)
-
-
-def config_hash(config: Any) -> str:
-    """SHA-256 (hex) of :func:`canonical_json` of ``config``."""
-    return hashlib.sha256(canonical_json(config).encode("utf-8")).hexdigest()
 
 
 def _config_difference(old: Any, new: Any, prefix: str = "") -> list[str]:
@@ -303,7 +276,7 @@ def _row_from_record(r: RunRecord) -> dict[str, Any]:
         "attacked": None if r.attacked is None else r.attacked.tolist(),
         "per_step": None if d is None else list(d.per_step),
         "same_location_px": None if d is None else d.epsilon,
-        "extra": _plain(r.extra),
+        "extra": plain_values(r.extra),
     }
     k = r.key
     return {

@@ -1,4 +1,4 @@
-"""A tiny synthetic scene, the shipped models and a replay cache, shared by the replay/attack tests."""
+"""A tiny synthetic scene, the shipped models and a replay cache, for the validate and campaign tests."""
 
 from __future__ import annotations
 

@@ -1,11 +1,19 @@
-"""Run many independent tasks on local processes or on Ray, streaming each outcome to the parent.
+"""Executors: run many independent tasks on local processes or on Ray, streaming each outcome here.
 
-A campaign is many independent runs over one read-only cache. :func:`run_tasks` calls ``fn(task)``
-for every task, on a pool of spawned local processes (default), in the calling process
-(``workers=1``, for debugging), or as Ray remote tasks (``executor="ray"``, the ``ray`` extra). Each
-outcome is handed to ``on_result`` in the parent as soon as it completes, so the parent alone writes
-the results store. A task that raises does not stop the others: it becomes a failed
-:class:`TaskOutcome` carrying the error text. A progress bar shows runs done, failures and time left.
+A campaign is many independent runs over one read-only cache. An :class:`Executor` is the role that
+runs them, with one verb, :meth:`Executor.map`: call ``fn(task)`` for every task and hand each
+:class:`TaskOutcome` to a callback in this process as soon as it completes, so the parent alone writes
+the results store. A task that raises does not stop the others: it becomes a failed outcome carrying
+the error text. The executors:
+
+- :class:`LocalExecutor`: spawned local processes (``workers`` of them), or this process itself with
+  ``workers=1`` (for debugging);
+- :class:`RayExecutor`: Ray (the ``ray`` extra), on a running cluster (``address``) or a local instance
+  of ``workers`` CPUs started and shut down again.
+
+:func:`make_executor` builds one from the command line's words (``local`` / ``ray``, workers, address);
+:func:`run_tasks` composes an executor with a progress bar (runs done, failures, time left) and
+returns the outcomes.
 
 Per-worker context
 ------------------
@@ -33,6 +41,7 @@ import os
 import sys
 import time
 import traceback
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
@@ -112,45 +121,126 @@ class _ContextActor:
         return call_task(functools.partial(fn, self.context), task)
 
 
+Deliver = Callable[[TaskOutcome[T, R]], None]
+
+
+class Executor(ABC):
+    """Runs independent tasks and hands their outcomes over in this process (the one verb: :meth:`map`).
+
+    Attributes
+    ----------
+    workers : int
+        How many tasks run at once (processes, Ray actors or CPUs); 1 runs them one after another.
+    """
+
+    name: str = ""
+    workers: int = 1
+
+    @abstractmethod
+    def map(self, fn: Callable[..., R], tasks: list[T], deliver: Deliver, *,
+            setup: Callable[[S], Any] | None = None, setup_arg: S | None = None) -> None:
+        """Call ``fn`` on every task; pass each :class:`TaskOutcome` to ``deliver`` as it completes.
+
+        Parameters
+        ----------
+        fn : callable
+            A picklable (module-level) function of one task, ``fn(task)``, or of the worker's context and
+            one task, ``fn(context, task)``, when ``setup`` is given. It must not write shared state:
+            return a result and let ``deliver`` (in this process) store it.
+        tasks : list
+            Picklable tasks (not empty).
+        deliver : callable
+            Called here with each outcome, in completion order. An exception from it stops the run
+            (pending tasks are cancelled) and propagates.
+        setup : callable, optional
+            A picklable (module-level) function building a worker's context from ``setup_arg``, called
+            once per worker (see "Per-worker context" in the module notes). An exception from it fails
+            every task of that worker (in this process: it propagates).
+        setup_arg : object, optional
+            Its picklable argument.
+        """
+
+
+def _check_workers(workers: Any) -> int:
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+    return workers
+
+
+class LocalExecutor(Executor):
+    """Spawned local processes; with ``workers=1``, this process (one task after another)."""
+
+    name = "local"
+
+    def __init__(self, workers: int = 1) -> None:
+        self.workers = _check_workers(workers)
+
+    def map(self, fn: Callable[..., R], tasks: list[T], deliver: Deliver, *,
+            setup: Callable[[S], Any] | None = None, setup_arg: S | None = None) -> None:
+        if self.workers == 1:
+            bound = fn if setup is None else functools.partial(fn, setup(setup_arg))
+            for task in tasks:
+                deliver(call_task(bound, task))
+        else:
+            _run_processes(fn, tasks, self.workers, deliver, setup, setup_arg)
+
+
+class RayExecutor(Executor):
+    """Ray remote tasks (one actor per worker with ``setup``), on a cluster or a local instance.
+
+    Parameters
+    ----------
+    workers : int
+        The CPUs of a Ray instance started here, and the number of actors with ``setup``.
+    address : str, optional
+        Address of a running Ray cluster (``ray.init(address=...)``); without it a local Ray instance
+        with ``workers`` CPUs is started and shut down again.
+    """
+
+    name = "ray"
+
+    def __init__(self, workers: int = 1, address: str | None = None) -> None:
+        self.workers = _check_workers(workers)
+        self.address = address
+
+    def map(self, fn: Callable[..., R], tasks: list[T], deliver: Deliver, *,
+            setup: Callable[[S], Any] | None = None, setup_arg: S | None = None) -> None:
+        _run_ray(fn, tasks, self.workers, self.address, deliver, setup, setup_arg)
+
+
+def make_executor(name: str = "local", *, workers: int = 1, ray_address: str | None = None) -> Executor:
+    """The executor named ``local`` or ``ray`` (the command line's ``--executor``)."""
+    if name not in EXECUTORS:
+        raise ValueError(f"executor must be one of {', '.join(EXECUTORS)}, got {name!r}")
+    if ray_address is not None and name != "ray":
+        raise ValueError("ray_address is for executor='ray'; add --executor ray or drop the address")
+    return RayExecutor(workers, ray_address) if name == "ray" else LocalExecutor(workers)
+
+
 def run_tasks(
     fn: Callable[..., R],
     tasks: Iterable[T],
     *,
+    executor: Executor | None = None,
     setup: Callable[[S], Any] | None = None,
     setup_arg: S | None = None,
-    executor: str = "local",
-    workers: int = 1,
     on_result: Callable[[TaskOutcome[T, R]], Any] | None = None,
-    ray_address: str | None = None,
     desc: str = "runs",
     show_progress: bool | None = None,
 ) -> list[TaskOutcome[T, R]]:
-    """Run ``fn`` over ``tasks``; hand each outcome to ``on_result`` as it completes.
+    """Run ``fn`` over ``tasks`` on ``executor``; hand each outcome to ``on_result`` as it completes.
 
     Parameters
     ----------
-    fn : callable
-        A picklable (module-level) function of one task, ``fn(task)``, or of the worker's context and
-        one task, ``fn(context, task)``, when ``setup`` is given. It must not write shared state:
-        return a result and let ``on_result`` (in the parent) store it.
+    fn, setup, setup_arg
+        As for :meth:`Executor.map`.
     tasks : iterable
         Picklable tasks.
-    setup : callable, optional
-        A picklable (module-level) function building a worker's context from ``setup_arg``, called
-        once per worker (see "Per-worker context" in the module notes). An exception from it fails
-        every task of that worker (in this process: it propagates).
-    setup_arg : object, optional
-        Its picklable argument.
-    executor : {"local", "ray"}
-        ``local``: spawned processes (``workers=1`` runs in this process); ``ray``: Ray remote tasks.
-    workers : int
-        Local processes, or the CPUs of a Ray instance started here (ignored with ``ray_address``).
+    executor : Executor, optional
+        Where the tasks run (default: this process, ``LocalExecutor(1)``).
     on_result : callable, optional
         Called in the parent with each :class:`TaskOutcome`, in completion order. An exception from
         it stops the run (pending tasks are cancelled) and propagates.
-    ray_address : str, optional
-        Address of a running Ray cluster (``ray.init(address=...)``); without it a local Ray instance
-        with ``workers`` CPUs is started and shut down again.
     desc : str
         Label of the progress bar.
     show_progress : bool, optional
@@ -161,12 +251,7 @@ def run_tasks(
     list of TaskOutcome
         In completion order.
     """
-    if executor not in EXECUTORS:
-        raise ValueError(f"executor must be one of {', '.join(EXECUTORS)}, got {executor!r}")
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
-    if ray_address is not None and executor != "ray":
-        raise ValueError("ray_address is for executor='ray'; add --executor ray or drop the address")
+    executor = LocalExecutor(1) if executor is None else executor
     task_list = list(tasks)
     outcomes: list[TaskOutcome[T, R]] = []
     with progress_bar(total=len(task_list), desc=desc, unit="run", enabled=show_progress) as bar:
@@ -181,16 +266,8 @@ def run_tasks(
             bar.update(1)
             bar.set_postfix(failed=failed, refresh=False)
 
-        if not task_list:
-            return outcomes
-        if executor == "ray":
-            _run_ray(fn, task_list, workers, ray_address, deliver, setup, setup_arg)
-        elif workers == 1:
-            bound = fn if setup is None else functools.partial(fn, setup(setup_arg))
-            for task in task_list:
-                deliver(call_task(bound, task))
-        else:
-            _run_processes(fn, task_list, workers, deliver, setup, setup_arg)
+        if task_list:
+            executor.map(fn, task_list, deliver, setup=setup, setup_arg=setup_arg)
     return outcomes
 
 
