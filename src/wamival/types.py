@@ -6,6 +6,11 @@ pixels per frame (the time unit of the whole package is one frame, 0.8 s at 1.25
 (3, 3) float64 named by the frames they map, e.g. ``cur_from_prev`` (see :mod:`wamival.geometry`).
 
 Records holding arrays compare by identity (``eq=False``); compare their arrays explicitly.
+
+In pipeline order: the scene (:class:`GroundTruth`, :class:`Frame`); the detector's stages
+(:class:`RegistrationResult`, :class:`Candidates`, :class:`LPPlacement`), its output
+(:class:`Detection`, :class:`FrameDetections`) and everything it computed on a frame
+(:class:`FrameRecord`, what a replay needs); the tracker's (:class:`TrackStep`, :class:`Track`).
 """
 
 from __future__ import annotations
@@ -16,6 +21,19 @@ import numpy as np
 
 from wamival.check import check_array, check_image
 from wamival.geometry import check_homography
+
+__all__ = [
+    "Candidates",
+    "Detection",
+    "Frame",
+    "FrameDetections",
+    "FrameRecord",
+    "GroundTruth",
+    "LPPlacement",
+    "RegistrationResult",
+    "Track",
+    "TrackStep",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -191,3 +209,230 @@ class FrameDetections:
 
     def __len__(self) -> int:
         return len(self.detections)
+
+
+@dataclass(frozen=True, eq=False)
+class RegistrationResult:
+    """The outcome of registering one frame to the previous one.
+
+    Attributes
+    ----------
+    cur_from_prev : ndarray of shape (3, 3), float64, or None
+        Maps pixel coordinates (x, y) of the previous frame into the current one (h33 = 1); None when
+        the registration failed.
+    n_matches : int
+        Descriptor matches at the coarse level that passed the ratio test.
+    n_inliers : int
+        RANSAC inliers of the final estimate (the refined one when refinement ran).
+    ok : bool
+        Whether ``cur_from_prev`` is trustworthy.
+    reason : str
+        Empty when ``ok``; otherwise what went wrong and what to try.
+    """
+
+    cur_from_prev: np.ndarray | None
+    n_matches: int
+    n_inliers: int
+    ok: bool
+    reason: str = ""
+
+
+@dataclass(frozen=True, eq=False)
+class Candidates:
+    """The candidate blobs Q_bc of one frame.
+
+    Attributes
+    ----------
+    xy : ndarray of shape (K, 2), float64
+        Blob centroids (x = column, y = row) in pixels of the current frame.
+    area : ndarray of shape (K,), int64
+        Pixels in each blob.
+    bbox : ndarray of shape (K, 4), int64
+        Bounding boxes (x0, y0, width, height) in pixels.
+    """
+
+    xy: np.ndarray
+    area: np.ndarray
+    bbox: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.area)
+
+    @classmethod
+    def empty(cls) -> Candidates:
+        """No blobs."""
+        return cls(np.zeros((0, 2)), np.zeros(0, np.int64), np.zeros((0, 4), np.int64))
+
+
+@dataclass(frozen=True, eq=False)
+class LPPlacement:
+    """Where the N_lp windows of one frame lie and which blobs each was placed for.
+
+    Attributes
+    ----------
+    origins : ndarray of shape (M, 2), int64
+        Top-left corners (x0, y0) of the windows.
+    members : tuple of M ndarrays of int64
+        Candidate indices of the blobs each window was placed for.
+    """
+
+    origins: np.ndarray
+    members: tuple[np.ndarray, ...]
+
+    def __len__(self) -> int:
+        return len(self.origins)
+
+    @classmethod
+    def empty(cls) -> LPPlacement:
+        return cls(np.zeros((0, 2), np.int64), ())
+
+
+@dataclass(frozen=True, eq=False)
+class FrameRecord:
+    """Everything the detector computed on one frame.
+
+    Attributes
+    ----------
+    frame : int
+        1-based frame number.
+    registration : RegistrationResult or None
+        The frame-to-previous registration (None for the first frame).
+    candidates : Candidates
+        The K candidate blobs Q_bc (empty on warm-up / failed frames).
+    dr_origins : ndarray of shape (K, 2), int64
+        Top-left (x0, y0) of each candidate's N_dr window.
+    dr_windows : ndarray of shape (K, N + 1, 21, 21), uint8
+        N_dr inputs: current frame then the N previous aligned frames, most recent first.
+    dr_prob : ndarray of shape (K,), float32
+        N_dr's vehicle probability per candidate.
+    to_lp : ndarray of shape (K,), bool
+        Kept blobs routed to N_lp by the blob rules.
+    lp : LPPlacement
+        The M N_lp windows' origins and the candidates each was placed for.
+    lp_windows : ndarray of shape (M, N + 1, 45, 45), uint8
+    lp_heatmaps : ndarray of shape (M, 15, 15), float32
+        N_lp's heat maps in [0, 1].
+    detections : FrameDetections
+        The detections O with provenance; ``cur_from_prev`` is the ESTIMATED homography.
+    timings : dict of str to float
+        Seconds spent in each stage on this frame.
+    """
+
+    frame: int
+    registration: RegistrationResult | None
+    candidates: Candidates
+    dr_origins: np.ndarray
+    dr_windows: np.ndarray
+    dr_prob: np.ndarray
+    to_lp: np.ndarray
+    lp: LPPlacement
+    lp_windows: np.ndarray
+    lp_heatmaps: np.ndarray
+    detections: FrameDetections
+    timings: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def flags(self) -> tuple[str, ...]:
+        return self.detections.flags
+
+
+@dataclass(frozen=True, eq=False)
+class TrackStep:
+    """One step of a track: the state in one frame and how it was reached.
+
+    Attributes
+    ----------
+    frame : int
+        1-based frame number; ``mean`` is in pixels of this frame.
+    mean : ndarray of shape (4,), float64
+        Posterior state ``[x, y, vx, vy]`` (x = column, y = row; velocity in pixels per frame).
+    covariance : ndarray of shape (4, 4), float64
+        Posterior covariance.
+    predicted_mean : ndarray of shape (4,), float64
+        The state before the update: carried and predicted (step 0: the initial state).
+    predicted_covariance : ndarray of shape (4, 4), float64
+    detection_key : str or None
+        Provenance key (``Detection.key``) of the detection used in the update; None when coasted.
+    detection_index : int or None
+        Its index in the frame's ``FrameDetections.detections``.
+    distance : float
+        Mahalanobis distance of the nearest detection, accepted or not (``inf`` without detections;
+        NaN on step 0 when it is not associated).
+    coasted : bool
+        No detection was accepted; the state is the prediction (False on an unassociated step 0).
+    halted : bool
+        ``trace(covariance)`` exceeded the limit; this is the track's last step.
+    homography_missing : bool
+        The frame had no estimated homography; the state was carried by the identity.
+    """
+
+    frame: int
+    mean: np.ndarray
+    covariance: np.ndarray
+    predicted_mean: np.ndarray
+    predicted_covariance: np.ndarray
+    detection_key: str | None
+    detection_index: int | None
+    distance: float
+    coasted: bool
+    halted: bool
+    homography_missing: bool = False
+
+    @property
+    def x(self) -> float:
+        return float(self.mean[0])
+
+    @property
+    def y(self) -> float:
+        return float(self.mean[1])
+
+    @property
+    def xy(self) -> np.ndarray:
+        """(2,) position."""
+        return self.mean[:2].copy()
+
+    @property
+    def trace(self) -> float:
+        return float(np.trace(self.covariance))
+
+
+@dataclass(frozen=True, eq=False)
+class Track:
+    """A track: its steps over consecutive frames from ``start_frame``.
+
+    Attributes
+    ----------
+    steps : tuple of TrackStep
+        Step i is in frame ``start_frame + i``.
+    start_frame : int
+    start_xy : ndarray of shape (2,), float64
+        The start point (x, y) in pixels of the start frame.
+    target_id : int or None
+        The ground-truth vehicle the track was started on, when known.
+    """
+
+    steps: tuple[TrackStep, ...]
+    start_frame: int
+    start_xy: np.ndarray
+    target_id: int | None = None
+
+    def __len__(self) -> int:
+        return len(self.steps)
+
+    @property
+    def xy(self) -> np.ndarray:
+        """(n, 2) float64 positions, one row per step."""
+        return np.array([s.mean[:2] for s in self.steps], dtype=np.float64).reshape(-1, 2)
+
+    @property
+    def frames(self) -> np.ndarray:
+        """(n,) int64 frame numbers."""
+        return np.array([s.frame for s in self.steps], dtype=np.int64)
+
+    @property
+    def halted_at(self) -> int | None:
+        """Index of the step at which the track halted, None when it did not."""
+        for i, s in enumerate(self.steps):
+            if s.halted:
+                return i
+        return None

@@ -7,40 +7,12 @@ components with OpenCV; blobs outside [min_area, max_area] pixels are dropped.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import cv2
 import numpy as np
 
 from wamival.check import check_array, check_image
 from wamival.config import CandidatesConfig
-
-
-@dataclass(frozen=True, eq=False)
-class Candidates:
-    """The candidate blobs Q_bc of one frame.
-
-    Attributes
-    ----------
-    xy : ndarray of shape (K, 2), float64
-        Blob centroids (x = column, y = row) in pixels of the current frame.
-    area : ndarray of shape (K,), int64
-        Pixels in each blob.
-    bbox : ndarray of shape (K, 4), int64
-        Bounding boxes (x0, y0, width, height) in pixels.
-    """
-
-    xy: np.ndarray
-    area: np.ndarray
-    bbox: np.ndarray
-
-    def __len__(self) -> int:
-        return len(self.area)
-
-    @classmethod
-    def empty(cls) -> Candidates:
-        """No blobs."""
-        return cls(np.zeros((0, 2)), np.zeros(0, np.int64), np.zeros((0, 4), np.int64))
+from wamival.types import Candidates
 
 
 def difference_mask(image: np.ndarray, background: np.ndarray, valid: np.ndarray | None, *,

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -23,63 +23,21 @@ import torch
 from wamival.check import check_image
 from wamival.config import Config
 from wamival.detect.background import BackgroundModel
-from wamival.detect.candidates import Candidates, find_candidates
+from wamival.detect.candidates import find_candidates
 from wamival.detect.cnn import heatmap, normalise_windows, vehicle_probability
 from wamival.detect.models import DetectorModels
-from wamival.detect.refine import LPPlacement, detections_from_outputs, place_lp_windows, route_blobs
-from wamival.detect.registration import RegistrationResult, estimate_homography
+from wamival.detect.refine import detections_from_outputs, place_lp_windows, route_blobs
+from wamival.detect.registration import estimate_homography
 from wamival.detect.windows import extract_windows, window_origins
 from wamival.progress import progress as progress_iter
-from wamival.types import Frame, FrameDetections
-
-
-@dataclass(frozen=True, eq=False)
-class FrameRecord:
-    """Everything the detector computed on one frame.
-
-    Attributes
-    ----------
-    frame : int
-        1-based frame number.
-    registration : RegistrationResult or None
-        The frame-to-previous registration (None for the first frame).
-    candidates : Candidates
-        The K candidate blobs Q_bc (empty on warm-up / failed frames).
-    dr_origins : ndarray of shape (K, 2), int64
-        Top-left (x0, y0) of each candidate's N_dr window.
-    dr_windows : ndarray of shape (K, N + 1, 21, 21), uint8
-        N_dr inputs: current frame then the N previous aligned frames, most recent first.
-    dr_prob : ndarray of shape (K,), float32
-        N_dr's vehicle probability per candidate.
-    to_lp : ndarray of shape (K,), bool
-        Kept blobs routed to N_lp by the blob rules.
-    lp : LPPlacement
-        The M N_lp windows' origins and the candidates each was placed for.
-    lp_windows : ndarray of shape (M, N + 1, 45, 45), uint8
-    lp_heatmaps : ndarray of shape (M, 15, 15), float32
-        N_lp's heat maps in [0, 1].
-    detections : FrameDetections
-        The detections O with provenance; ``cur_from_prev`` is the ESTIMATED homography.
-    timings : dict of str to float
-        Seconds spent in each stage on this frame.
-    """
-
-    frame: int
-    registration: RegistrationResult | None
-    candidates: Candidates
-    dr_origins: np.ndarray
-    dr_windows: np.ndarray
-    dr_prob: np.ndarray
-    to_lp: np.ndarray
-    lp: LPPlacement
-    lp_windows: np.ndarray
-    lp_heatmaps: np.ndarray
-    detections: FrameDetections
-    timings: dict[str, float] = field(default_factory=dict)
-
-    @property
-    def flags(self) -> tuple[str, ...]:
-        return self.detections.flags
+from wamival.types import (
+    Candidates,
+    Frame,
+    FrameDetections,
+    FrameRecord,
+    LPPlacement,
+    RegistrationResult,
+)
 
 
 def _empty_record(frame: int, registration: RegistrationResult | None, channels: int, config: Config,

@@ -28,7 +28,6 @@ flagged ``"lp-window-missing"`` (the stored windows were placed for the clean ro
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 from scipy.sparse.csgraph import connected_components
@@ -36,31 +35,7 @@ from scipy.spatial import cKDTree
 
 from wamival.check import check_array
 from wamival.config import CNNConfig, RefineConfig
-from wamival.detect.candidates import Candidates
-from wamival.types import Detection, FrameDetections
-
-
-@dataclass(frozen=True, eq=False)
-class LPPlacement:
-    """Where the N_lp windows of one frame lie and which blobs each was placed for.
-
-    Attributes
-    ----------
-    origins : ndarray of shape (M, 2), int64
-        Top-left corners (x0, y0) of the windows.
-    members : tuple of M ndarrays of int64
-        Candidate indices of the blobs each window was placed for.
-    """
-
-    origins: np.ndarray
-    members: tuple[np.ndarray, ...]
-
-    def __len__(self) -> int:
-        return len(self.origins)
-
-    @classmethod
-    def empty(cls) -> LPPlacement:
-        return cls(np.zeros((0, 2), np.int64), ())
+from wamival.types import Candidates, Detection, FrameDetections, LPPlacement
 
 
 def _near_pairs(xy: np.ndarray, radius: float) -> np.ndarray:

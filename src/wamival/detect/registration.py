@@ -21,7 +21,6 @@ frames they map; composition is ``cur_from_older = cur_from_prev @ prev_from_old
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -29,32 +28,7 @@ import numpy as np
 from wamival.check import check_image
 from wamival.config import RegistrationConfig
 from wamival.geometry import normalise_homography
-
-
-@dataclass(frozen=True, eq=False)
-class RegistrationResult:
-    """The outcome of registering one frame to the previous one.
-
-    Attributes
-    ----------
-    cur_from_prev : ndarray of shape (3, 3), float64, or None
-        Maps pixel coordinates (x, y) of the previous frame into the current one (h33 = 1); None when
-        the registration failed.
-    n_matches : int
-        Descriptor matches at the coarse level that passed the ratio test.
-    n_inliers : int
-        RANSAC inliers of the final estimate (the refined one when refinement ran).
-    ok : bool
-        Whether ``cur_from_prev`` is trustworthy.
-    reason : str
-        Empty when ``ok``; otherwise what went wrong and what to try.
-    """
-
-    cur_from_prev: np.ndarray | None
-    n_matches: int
-    n_inliers: int
-    ok: bool
-    reason: str = ""
+from wamival.types import RegistrationResult
 
 
 def _failed(n_matches: int, n_inliers: int, reason: str) -> RegistrationResult:

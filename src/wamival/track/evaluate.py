@@ -16,8 +16,7 @@ import numpy as np
 
 from wamival.check import check_array
 from wamival.geometry import check_homography
-from wamival.track.tracker import Track
-from wamival.types import Detection, FrameDetections, GroundTruth
+from wamival.types import Detection, FrameDetections, GroundTruth, Track
 
 
 @dataclass(frozen=True, eq=False)

@@ -59,8 +59,7 @@ from wamival.track.kalman import (
     predict_states,
     update_states,
 )
-from wamival.track.tracker import Track, TrackStep
-from wamival.types import FrameDetections
+from wamival.types import FrameDetections, Track, TrackStep
 
 
 @dataclass(frozen=True, eq=False)

@@ -16,7 +16,7 @@ import numpy as np
 from wamival.check import check_array, check_image
 from wamival.geometry import apply_homography
 from wamival.io import atomic_path
-from wamival.track.tracker import Track
+from wamival.types import Track
 
 
 def start_from_frame_chain(

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from wamival.io import atomic_path
-from wamival.track.tracker import Track, TrackStep
+from wamival.types import Track, TrackStep
 
 _NAMES = ("x", "y", "vx", "vy")
 _UPPER = [(i, j) for i in range(4) for j in range(i, 4)]

@@ -25,7 +25,6 @@ track's steps before a frame and reruns only from there, as the adversary's repl
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -33,109 +32,7 @@ from wamival.check import check_array
 from wamival.config import TrackConfig
 from wamival.track.association import associate
 from wamival.track.kalman import carry_state, constant_velocity_model, measurement_model, predict, update
-from wamival.types import FrameDetections, GroundTruth
-
-
-@dataclass(frozen=True, eq=False)
-class TrackStep:
-    """One step of a track: the state in one frame and how it was reached.
-
-    Attributes
-    ----------
-    frame : int
-        1-based frame number; ``mean`` is in pixels of this frame.
-    mean : ndarray of shape (4,), float64
-        Posterior state ``[x, y, vx, vy]`` (x = column, y = row; velocity in pixels per frame).
-    covariance : ndarray of shape (4, 4), float64
-        Posterior covariance.
-    predicted_mean : ndarray of shape (4,), float64
-        The state before the update: carried and predicted (step 0: the initial state).
-    predicted_covariance : ndarray of shape (4, 4), float64
-    detection_key : str or None
-        Provenance key (``Detection.key``) of the detection used in the update; None when coasted.
-    detection_index : int or None
-        Its index in the frame's ``FrameDetections.detections``.
-    distance : float
-        Mahalanobis distance of the nearest detection, accepted or not (``inf`` without detections;
-        NaN on step 0 when it is not associated).
-    coasted : bool
-        No detection was accepted; the state is the prediction (False on an unassociated step 0).
-    halted : bool
-        ``trace(covariance)`` exceeded the limit; this is the track's last step.
-    homography_missing : bool
-        The frame had no estimated homography; the state was carried by the identity.
-    """
-
-    frame: int
-    mean: np.ndarray
-    covariance: np.ndarray
-    predicted_mean: np.ndarray
-    predicted_covariance: np.ndarray
-    detection_key: str | None
-    detection_index: int | None
-    distance: float
-    coasted: bool
-    halted: bool
-    homography_missing: bool = False
-
-    @property
-    def x(self) -> float:
-        return float(self.mean[0])
-
-    @property
-    def y(self) -> float:
-        return float(self.mean[1])
-
-    @property
-    def xy(self) -> np.ndarray:
-        """(2,) position."""
-        return self.mean[:2].copy()
-
-    @property
-    def trace(self) -> float:
-        return float(np.trace(self.covariance))
-
-
-@dataclass(frozen=True, eq=False)
-class Track:
-    """A track: its steps over consecutive frames from ``start_frame``.
-
-    Attributes
-    ----------
-    steps : tuple of TrackStep
-        Step i is in frame ``start_frame + i``.
-    start_frame : int
-    start_xy : ndarray of shape (2,), float64
-        The start point (x, y) in pixels of the start frame.
-    target_id : int or None
-        The ground-truth vehicle the track was started on, when known.
-    """
-
-    steps: tuple[TrackStep, ...]
-    start_frame: int
-    start_xy: np.ndarray
-    target_id: int | None = None
-
-    def __len__(self) -> int:
-        return len(self.steps)
-
-    @property
-    def xy(self) -> np.ndarray:
-        """(n, 2) float64 positions, one row per step."""
-        return np.array([s.mean[:2] for s in self.steps], dtype=np.float64).reshape(-1, 2)
-
-    @property
-    def frames(self) -> np.ndarray:
-        """(n,) int64 frame numbers."""
-        return np.array([s.frame for s in self.steps], dtype=np.int64)
-
-    @property
-    def halted_at(self) -> int | None:
-        """Index of the step at which the track halted, None when it did not."""
-        for i, s in enumerate(self.steps):
-            if s.halted:
-                return i
-        return None
+from wamival.types import FrameDetections, GroundTruth, Track, TrackStep
 
 
 def _models(config: TrackConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -47,12 +47,11 @@ import torch
 
 from wamival.config import Config
 from wamival.detect.models import DetectorModels
-from wamival.detect.pipeline import FrameRecord
 from wamival.dnntest.coverage import Acts, Condition, Criterion, Requirement, make_criterion
 from wamival.dnntest.engines import make_engine
 from wamival.dnntest.engines.base import Engine, distance
 from wamival.dnntest.model import ModelWrapper
-from wamival.track.tracker import TrackStep
+from wamival.types import FrameRecord, TrackStep
 from wamival.validate.records import AUTO_ENGINE, COVERAGE_CRITERIA, ENGINE_NORMS
 
 

@@ -42,14 +42,12 @@ from typing import Any
 import numpy as np
 
 from wamival.config import Config
-from wamival.detect.candidates import Candidates
 from wamival.detect.models import DetectorModels
-from wamival.detect.pipeline import Detector, FrameRecord, replay_detections, run_dr, run_lp
-from wamival.detect.refine import LPPlacement
+from wamival.detect.pipeline import Detector, replay_detections, run_dr, run_lp
 from wamival.io import atomic_directory, atomic_path, write_json_atomic
 from wamival.progress import progress
-from wamival.track.tracker import Track, resume_track, run_tracker
-from wamival.types import Detection, Frame, FrameDetections
+from wamival.track.tracker import resume_track, run_tracker
+from wamival.types import Candidates, Detection, Frame, FrameDetections, FrameRecord, LPPlacement, Track
 
 #: Format version of a cache directory.
 CACHE_FORMAT = 1
