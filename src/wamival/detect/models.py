@@ -23,6 +23,7 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
+from wamival.config import CNNConfig
 from wamival.detect.cnn import DetectionRefinementNet, LocationPredictionNet
 from wamival.io import atomic_path, write_json_atomic
 
@@ -45,10 +46,24 @@ class DetectorModels:
         return self.dr.n_previous
 
 
+#: The architecture parameters a card records, a loader reads and the ``cnn`` section must match.
+ARCHITECTURE_KEYS = ("n_previous", "dr_window", "lp_window", "lp_output")
+
+
 def architecture(dr: DetectionRefinementNet, lp: LocationPredictionNet) -> dict[str, int]:
     """The architecture parameters a card records and a loader checks."""
     return {"n_previous": dr.n_previous, "dr_window": dr.window, "lp_window": lp.window,
             "lp_output": lp.output}
+
+
+def check_models_match(models: DetectorModels, cnn: CNNConfig, *, context: str = "") -> None:
+    """Raise ValueError, prefixed with ``context``, when the networks' architecture is not the one the
+    configuration's ``cnn`` section asks for (N previous frames, window sizes, heat-map side)."""
+    got = architecture(models.dr, models.lp)
+    want = {key: getattr(cnn, key) for key in ARCHITECTURE_KEYS}
+    if got != want:
+        raise ValueError(f"{context}the models were trained for {got} but the configuration asks for {want}; "
+                         "set the cnn section to match or train new models")
 
 
 def save_models(directory: str | os.PathLike[str], dr: DetectionRefinementNet, lp: LocationPredictionNet,
@@ -123,7 +138,7 @@ def load_models(directory: str | os.PathLike[str]) -> DetectorModels:
     try:
         card = json.loads(card_path.read_text(encoding="utf-8"))
         arch = card["architecture"]
-        params = {k: int(arch[k]) for k in ("n_previous", "dr_window", "lp_window", "lp_output")}
+        params = {k: int(arch[k]) for k in ARCHITECTURE_KEYS}
     except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"{card_path} is not a valid model card (needs architecture.n_previous, dr_window, "
                          f"lp_window, lp_output): {exc!r}") from None

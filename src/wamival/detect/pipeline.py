@@ -25,7 +25,7 @@ from wamival.config import Config
 from wamival.detect.background import BackgroundModel
 from wamival.detect.candidates import find_candidates
 from wamival.detect.cnn import heatmap, normalise_windows, vehicle_probability
-from wamival.detect.models import DetectorModels
+from wamival.detect.models import DetectorModels, check_models_match
 from wamival.detect.refine import detections_from_outputs, place_lp_windows, route_blobs
 from wamival.detect.registration import estimate_homography
 from wamival.detect.windows import extract_windows, window_origins
@@ -170,13 +170,7 @@ class Detector:
     """
 
     def __init__(self, config: Config, models: DetectorModels) -> None:
-        want = {"n_previous": config.cnn.n_previous, "dr_window": config.cnn.dr_window,
-                "lp_window": config.cnn.lp_window, "lp_output": config.cnn.lp_output}
-        got = {"n_previous": models.dr.n_previous, "dr_window": models.dr.window,
-               "lp_window": models.lp.window, "lp_output": models.lp.output}
-        if got != want:
-            raise ValueError(f"the models were trained for {got} but the configuration asks for {want}; "
-                             "set the cnn section to match or train new models")
+        check_models_match(models, config.cnn)
         self.config = config
         self.models = models
         models.dr.eval()

@@ -72,3 +72,20 @@ def test_detector_rejects_models_of_another_geometry(tmp_path: Path) -> None:
     save_models(tmp_path, dr, lp, {})
     with pytest.raises(ValueError, match="trained for"):
         Detector(Config(), load_models(tmp_path))
+
+
+@pytest.mark.parametrize(
+    ("key", "value"), [("n_previous", 2), ("dr_window", 19), ("lp_window", 75), ("lp_output", 9)]
+)
+def test_models_must_match_the_cnn_section(key: str, value: int) -> None:
+    from wamival.config import CNNConfig
+    from wamival.detect.models import DetectorModels, check_models_match
+
+    dr, lp = _pair()
+    models = DetectorModels(dr, lp, {})
+    check_models_match(models, CNNConfig())
+    cnn = CNNConfig(**{key: value})
+    with pytest.raises(ValueError, match=rf"campaign: the models were trained for .*'{key}': {value}"):
+        check_models_match(models, cnn, context="campaign: ")
+    with pytest.raises(ValueError, match="set the cnn section to match"):
+        Detector(Config(cnn=cnn), models)
