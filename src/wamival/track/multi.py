@@ -8,8 +8,8 @@ The filter, the camera-motion carry, the gate and the Joseph-form update are the
 2. **Global nearest neighbour, confirmed tracks first.** The cost of pairing track i with detection j
    is the Mahalanobis distance ``d_ij`` under the innovation covariance ``S_i = H P_i H^T + R``; a pair
    is allowed when ``d_ij <= track.multi_gate``, and leaving a track unassigned costs the gate. The
-   assignment minimising the total cost is found exactly (:func:`scipy.optimize.linear_sum_assignment`)
-   on each connected component of the gate graph, so that a neighbour is claimed by its own track.
+   assignment minimising the total cost is found exactly, as one sparse minimum-weight matching over the
+   gated pairs only (:func:`assign`), so that a neighbour is claimed by its own track.
    Candidates come from a k-d tree over the detections, queried with the radius
    ``gate * sqrt(lambda_max(S_i))`` that bounds each track's gate ellipse.
 3. **Tentative tracks** are then associated the same way with the detections the confirmed tracks
@@ -44,9 +44,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import min_weight_full_bipartite_matching
 from scipy.spatial import cKDTree
 
 from wamival.config import TrackConfig
@@ -158,12 +157,21 @@ def gate_pairs(
     spread = np.sqrt(0.25 * (s[:, 0, 0] - s[:, 1, 1]) ** 2 + s[:, 0, 1] ** 2)
     radius = gate * np.sqrt(half_trace + spread) * (1 + 1e-9) + 1e-9
     tree = tree if tree is not None else cKDTree(detections_xy)
-    found = tree.query_ball_point(pred_mean[:, :2], radius, return_sorted=True)
-    lengths = np.fromiter((len(f) for f in found), np.int64, len(found))
-    if lengths.sum() == 0:
+    # tracks grouped by gate radius (factors of 1.5), each group one tree-against-tree search
+    group = np.floor(np.log(radius / radius.min()) / np.log(1.5)).astype(np.int64)
+    found_rows, found_cols = [], []
+    for g in np.unique(group):
+        members = np.flatnonzero(group == g)
+        pairs = cKDTree(pred_mean[members, :2]).sparse_distance_matrix(
+            tree, float(radius[members].max()), output_type="ndarray"
+        )
+        found_rows.append(members[pairs["i"]])
+        found_cols.append(pairs["j"].astype(np.int64))
+    rows, cols = np.concatenate(found_rows), np.concatenate(found_cols)
+    if not len(rows):
         return empty
-    rows = np.repeat(np.arange(len(pred_mean)), lengths)
-    cols = np.fromiter((j for f in found for j in f), np.int64, int(lengths.sum()))
+    order = np.lexsort((cols, rows))
+    rows, cols = rows[order], cols[order]
     y = detections_xy[cols] - pred_mean[rows, :2]
     s_inv = inverse_2x2(s)[rows]
     d = np.sqrt(np.einsum("pi,pij,pj->p", y, s_inv, y))
@@ -176,8 +184,16 @@ def assign(
 ) -> np.ndarray:
     """Global nearest neighbour: the assignment of least total cost over the gated pairs.
 
-    A pair costs its distance, an unassigned track costs ``gate``; equivalently each assigned pair
-    gains ``gate - distance``. Solved exactly per connected component of the gate graph.
+    A pair costs its distance, an unassigned track costs ``gate`` (as Stone Soup's
+    ``GNNWith2DAssignment`` over a ``DistanceHypothesiser`` with ``missed_distance = gate``).
+
+    Solved exactly as one sparse minimum-weight perfect matching
+    (:func:`scipy.sparse.csgraph.min_weight_full_bipartite_matching`) of the usual augmented graph:
+    rows are the tracks and one stand-in per detection, columns the detections and one stand-in per
+    track; track i - detection j costs ``d_ij``, track i - its stand-in the gate, a detection's
+    stand-in - the detection 0, and the stand-ins of j and i pair at 0 wherever (i, j) is gated, so
+    that every real pair can be completed. Its cost is the total above; it only ever touches the gated
+    pairs, so the work follows the connected components of the gate graph.
 
     Returns
     -------
@@ -187,37 +203,18 @@ def assign(
     out = np.full(n_tracks, -1, np.int64)
     if len(rows) == 0:
         return out
-    graph = coo_matrix(
-        (np.ones(len(rows)), (rows, n_tracks + cols)), shape=(n_tracks + n_detections,) * 2
-    )
-    _, label = connected_components(graph, directed=False)
-    comp = label[rows]
-    order = np.argsort(comp, kind="stable")
-    comp_sorted = comp[order]
-    starts = np.flatnonzero(np.r_[True, comp_sorted[1:] != comp_sorted[:-1]])
-    ends = np.r_[starts[1:], len(order)]
-    tracks_in = np.bincount(label[:n_tracks], minlength=label.max() + 1)
-    dets_in = np.bincount(label[n_tracks:], minlength=label.max() + 1)
-    # one track or one detection: the nearest pair wins (vectorised); else a dense assignment
-    simple = (tracks_in[comp_sorted[starts]] == 1) | (dets_in[comp_sorted[starts]] == 1)
-    cost = distance[order]
-    best = np.minimum.reduceat(cost, starts)
-    is_best = cost == np.repeat(best, ends - starts)
-    first_best = np.flatnonzero(is_best & np.repeat(simple, ends - starts))
-    if first_best.size:
-        # the first best pair of each simple component (pairs are sorted by track, then detection)
-        component = np.searchsorted(starts, first_best, side="right")
-        first_best = first_best[np.r_[True, component[1:] != component[:-1]]]
-        out[rows[order][first_best]] = cols[order][first_best]
-    for a, b in zip(starts[~simple], ends[~simple], strict=True):
-        r, c, d = rows[order][a:b], cols[order][a:b], cost[a:b]
-        tr, ti = np.unique(r, return_inverse=True)
-        dc, di = np.unique(c, return_inverse=True)
-        gain = np.zeros((len(tr), len(dc)))
-        gain[ti, di] = gate - d
-        ri, ci = linear_sum_assignment(gain, maximize=True)
-        ok = gain[ri, ci] > 0
-        out[tr[ri[ok]]] = dc[ci[ok]]
+    t, d = n_tracks, n_detections
+    # a sparse graph drops explicit zeros: shift every edge by 1 (a perfect matching has t + d edges)
+    edge_rows = np.concatenate([rows, np.arange(t), t + np.arange(d), t + cols])
+    edge_cols = np.concatenate([cols, d + np.arange(t), np.arange(d), d + rows])
+    weight = np.concatenate([distance, np.full(t, gate), np.zeros(d), np.zeros(len(rows))]) + 1.0
+    graph = csr_matrix((weight, (edge_rows, edge_cols)), shape=(t + d, t + d))
+    row_of, col_of = min_weight_full_bipartite_matching(graph)
+    match = np.empty(t + d, np.int64)
+    match[row_of] = col_of
+    match = match[:t]
+    real = match < d
+    out[real] = match[real]
     return out
 
 

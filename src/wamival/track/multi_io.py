@@ -74,6 +74,19 @@ class TrackRows:
         return self.track_id[sel], self.xy[sel]
 
 
+def confirmed_rows(result: MultiTrackResult, *, first_frame: int, last_frame: int) -> TrackRows:
+    """The rows :func:`write_tracks_csv` writes (frame, track id, position), without the file."""
+    confirmed = result.confirmed_ids()
+    frames, ids, xy = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)], [np.zeros((0, 2))]
+    for ft in result.frames:
+        if first_frame <= ft.frame <= last_frame:
+            keep = np.isin(ft.ids, confirmed)
+            frames.append(np.full(int(keep.sum()), ft.frame, np.int64))
+            ids.append(ft.ids[keep])
+            xy.append(ft.mean[keep, :2])
+    return TrackRows(np.concatenate(frames), np.concatenate(ids), np.concatenate(xy))
+
+
 def read_tracks_csv(path: str | os.PathLike[str]) -> TrackRows:
     """Read the columns ``frame,track_id,x,y`` of a tracks CSV (further columns are ignored).
 

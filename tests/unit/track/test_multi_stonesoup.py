@@ -97,8 +97,11 @@ class _CarryingFeeder:
             }
 
 
-def _stone_soup(frames: list[FrameDetections], config: TrackConfig):
-    """Per frame: {birth (frame, index): (mean, cov, assigned index or -1, confirmed)} of Stone Soup."""
+def _stone_soup(frames: list[FrameDetections], config: TrackConfig, on_frame=None):
+    """Per frame: {birth (frame, index): (mean, cov, assigned index or -1, confirmed)} of Stone Soup.
+
+    ``on_frame(frame)``, when given, is called as each frame is done (bench/mtt_speed.py times it).
+    """
     q = config.sigma_q**2
     transition = CombinedLinearGaussianTransitionModel([ConstantVelocity(q), ConstantVelocity(q)])
     measurement = LinearGaussian(ndim_state=4, mapping=(0, 2), noise_covar=config.sigma_r**2 * np.eye(2))
@@ -130,7 +133,10 @@ def _stone_soup(frames: list[FrameDetections], config: TrackConfig):
     )
     feeder.tracker = tracker
     out = []
-    for time, confirmed in tracker:
+    for number, (time, confirmed) in enumerate(tracker, start=frames[0].frame if frames else 1):
+        if on_frame is not None:
+            on_frame(number)
+            continue
         frame = {}
         for track, is_confirmed in [(t, True) for t in confirmed] + [
             (t, False) for t in initiator.holding_tracks
