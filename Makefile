@@ -7,7 +7,7 @@ PIP := $(PY) -m pip --disable-pip-version-check
 TORCH ?= torch==2.13.0
 DEMO_OUT ?= out/demo
 
-.PHONY: demo test bench lint clean install install-dev
+.PHONY: demo test test-fast bench lint clean install install-dev
 
 $(VENV)/.core: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -28,6 +28,10 @@ demo: $(VENV)/.core
 
 test: $(VENV)/.dev
 	$(PY) -m pytest
+
+# The unit tests without those marked slow: the edit-test loop (under 2 minutes here). CI runs `make test`.
+test-fast: $(VENV)/.dev
+	$(PY) -m pytest tests/unit -m "not slow" -q
 
 bench: $(VENV)/.dev
 	for b in bench/*.py; do $(PY) $$b || exit 1; done

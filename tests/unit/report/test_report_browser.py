@@ -9,7 +9,6 @@ skipped when it is absent.
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 import time
@@ -30,8 +29,7 @@ def _chromium() -> str:
         path = shutil.which(name)
         if path:
             return path
-    if os.environ.get("CI") == "true":
-        pytest.fail("chromium is required in CI for the report's browser test (apt-get install chromium)")
+    # under CI=true the suite's conftest turns this skip into a failure
     pytest.skip("chromium is not installed (apt-get install chromium); CI runs this test")
 
 
