@@ -7,7 +7,7 @@ PIP := $(PY) -m pip --disable-pip-version-check
 TORCH ?= torch==2.13.0
 DEMO_OUT ?= out/demo
 
-.PHONY: demo test test-fast bench lint clean install install-dev
+.PHONY: demo test test-fast mutation bench lint clean install install-dev
 
 $(VENV)/.core: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -32,6 +32,11 @@ test: $(VENV)/.dev
 # The unit tests without those marked slow: the edit-test loop (under 2 minutes here). CI runs `make test`.
 test-fast: $(VENV)/.dev
 	$(PY) -m pytest tests/unit -m "not slow" -q
+
+# Mutation testing of the numerical core (mutmut, module by module, niced; not part of `make test`).
+# MODULES="kalman background" limits it; the per-module scores go to out/mutation/summary.json.
+mutation: $(VENV)/.dev
+	nice -n 10 $(PY) tools/mutation.py $(MODULES)
 
 bench: $(VENV)/.dev
 	for b in bench/*.py; do $(PY) $$b || exit 1; done

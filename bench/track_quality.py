@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from _timing import ratio, timed  # bench/ is the script's directory
 from wamival.config import TrackConfig
 from wamival.scene.params import preset
 from wamival.scene.synthetic import make_scene
@@ -66,6 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--startup", action="store_true",
                         help="also the start-up diagnostics (losses after step 3 only, true start velocity)")
     parser.add_argument("--time-targets", type=int, default=20, help="targets timed against Stone Soup")
+    parser.add_argument("--repeat", type=int, default=5, help="timed runs after a warm-up (>= 5)")
     parser.add_argument("--detector", action="store_true",
                         help="also track on the package's detector output (its own homographies)")
     parser.add_argument("--models", help="trained CNNs for --detector (default: the package's)")
@@ -247,7 +249,7 @@ def _time_against_stone_soup(truths, homographies, targets, shape, args) -> None
         return
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "unit" / "track"))
     try:
-        from test_stonesoup_crosscheck import _stone_soup_track
+        from test_stonesoup_crosscheck import _stone_soup_track, stone_soup_detections
     except ImportError as exc:
         print(f"\n(Stone Soup timing skipped: {exc})")
         return
@@ -258,19 +260,21 @@ def _time_against_stone_soup(truths, homographies, targets, shape, args) -> None
     config = TrackConfig(max_steps=args.steps)
     window = [fd for fd in dets if fd.frame >= args.start]
     starts = [start_from_truth(truths, vid, args.start) for vid in targets]
-    t = time.perf_counter()
-    ours = [run_tracker(window, start_xy=s, start_frame=args.start, config=config) for s in starts]
-    t_ours = time.perf_counter() - t
-    t = time.perf_counter()
-    ref = [_stone_soup_track(window, s, config) for s in starts]
-    t_ref = time.perf_counter() - t
+    # Stone Soup's detection objects are its input format, as our FrameDetections are ours: both are
+    # built before the timer, and each loop is timed as the median of --repeat runs after a warm-up
+    ss_window = stone_soup_detections(window, config)
+    t_ours, ours = timed(lambda: [run_tracker(window, start_xy=s, start_frame=args.start, config=config)
+                                  for s in starts], repeats=args.repeat)
+    t_ref, ref = timed(lambda: [_stone_soup_track(window, s, config, ss_window) for s in starts],
+                       repeats=args.repeat)
     n_steps = sum(len(tr) for tr in ours)
     assert n_steps == sum(len(r) for r in ref)
     per_frame = np.mean([len(fd) for fd in window])
-    print(f"\ntiming, {len(starts)} tracks, {n_steps} steps, {per_frame:.0f} detections per frame:")
-    print(f"  wamival tracker   {1e3 * t_ours / n_steps:8.3f} ms/step")
-    print(f"  Stone Soup loop   {1e3 * t_ref / n_steps:8.3f} ms/step")
-    print(f"  speed-up          {t_ref / t_ours:8.1f}x")
+    print(f"\ntiming, {len(starts)} tracks, {n_steps} steps, {per_frame:.0f} detections per frame; median of "
+          f"{args.repeat} runs after a warm-up (min-max):")
+    print(f"  wamival tracker   {t_ours.scaled(1 / n_steps).format('ms/step', 1e3)}")
+    print(f"  Stone Soup loop   {t_ref.scaled(1 / n_steps).format('ms/step', 1e3)}")
+    print(f"  speed-up          {ratio(t_ref, t_ours)}")
 
 
 if __name__ == "__main__":

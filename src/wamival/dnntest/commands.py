@@ -55,6 +55,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="classifier: label change; heatmap: N_lp peaks change (default: heatmap for nlp)",
     )
     p.add_argument("--time-limit", type=float, default=1.0, help="LP engine seconds per search")
+    p.add_argument("--max-solves", type=int, default=None, metavar="N",
+                   help="LP engine: at most N LP solves per search, a limit independent of the machine's "
+                        "load (use it with a generous --time-limit for reproducible coverage)")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (must not exist)")
     p.add_argument("--force", action="store_true", help="replace --out if it exists")
     p.set_defaults(func=run)
@@ -160,7 +163,7 @@ def run(args: argparse.Namespace, config: Config) -> int:
         prof=prof,
         seed=seed,
     )
-    engine = make_engine(engine_name, seed=seed, time_limit=args.time_limit)
+    engine = make_engine(engine_name, seed=seed, time_limit=args.time_limit, max_solves=args.max_solves)
     oracle_name = args.oracle or ("heatmap" if args.model == "nlp" else "classifier")
     if oracle_name == "heatmap":
         from wamival.detect.cnn import heatmap

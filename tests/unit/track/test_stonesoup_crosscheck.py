@@ -54,11 +54,33 @@ def _from_ss(state) -> tuple[np.ndarray, np.ndarray]:
     return mean[INV], cov[np.ix_(INV, INV)]
 
 
-def _stone_soup_track(detections: list[FrameDetections], start_xy: np.ndarray, config: TrackConfig):
-    """The reference tracker, built from Stone Soup components; yields per step its decisions."""
+def stone_soup_measurement(config: TrackConfig) -> LinearGaussian:
+    """The position measurement model of the reference loop (x and y of [x, vx, y, vy])."""
+    return LinearGaussian(ndim_state=4, mapping=(0, 2), noise_covar=config.sigma_r**2 * np.eye(2))
+
+
+def stone_soup_detections(detections: list[FrameDetections], config: TrackConfig) -> list[set[SSDetection]]:
+    """Each frame's detections as Stone Soup ``Detection`` objects (built once, e.g. outside a timer)."""
+    measurement = stone_soup_measurement(config)
+    return [
+        {
+            SSDetection(np.array([[d.x], [d.y]]), timestamp=T0 + datetime.timedelta(seconds=fd.frame),
+                        measurement_model=measurement, metadata={"index": j})
+            for j, d in enumerate(fd.detections)
+        }
+        for fd in detections[: config.max_steps]
+    ]
+
+
+def _stone_soup_track(detections: list[FrameDetections], start_xy: np.ndarray, config: TrackConfig,
+                      ss_detections: list[set[SSDetection]] | None = None):
+    """The reference tracker, built from Stone Soup components; yields per step its decisions.
+    ``ss_detections``: the frames' detections from :func:`stone_soup_detections` (built here if None)."""
+    if ss_detections is None:
+        ss_detections = stone_soup_detections(detections, config)
     q = config.sigma_q**2
     transition = CombinedLinearGaussianTransitionModel([ConstantVelocity(q), ConstantVelocity(q)])
-    measurement = LinearGaussian(ndim_state=4, mapping=(0, 2), noise_covar=config.sigma_r**2 * np.eye(2))
+    measurement = stone_soup_measurement(config)
     predictor = KalmanPredictor(transition)
     updater = KalmanUpdater(measurement, use_joseph_cov=True, force_symmetric_covariance=True)
     hypothesiser = DistanceHypothesiser(predictor, updater, Mahalanobis(), missed_distance=config.gate)
@@ -90,11 +112,7 @@ def _stone_soup_track(detections: list[FrameDetections], start_xy: np.ndarray, c
             m, p = _to_ss(m, p)
             prior_time = time - datetime.timedelta(seconds=1)
         track = SSTrack([GaussianState(m.reshape(-1, 1), p, timestamp=prior_time)])
-        ss_dets = {
-            SSDetection(np.array([[d.x], [d.y]]), timestamp=time, measurement_model=measurement,
-                        metadata={"index": j})
-            for j, d in enumerate(fd.detections)
-        }
+        ss_dets = ss_detections[i]
         hypotheses = hypothesiser.hypothesise(track, ss_dets, time)
         best = hypotheses[0]
         if best:

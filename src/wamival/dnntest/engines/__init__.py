@@ -17,12 +17,14 @@ __all__ = [
 ]
 
 
-def make_engine(name: str, *, seed: int = 0, steps: int = 50, time_limit: float = 1.0) -> Engine:
+def make_engine(
+    name: str, *, seed: int = 0, steps: int = 50, time_limit: float = 1.0, max_solves: int | None = None
+) -> Engine:
     """An engine by name: ``gradient``, ``lp`` or ``l0``."""
     if name == "gradient":
         return GradientEngine(steps=steps, seed=seed)
     if name == "lp":
-        return LPEngine(time_limit=time_limit)
+        return LPEngine(time_limit=time_limit, max_solves=max_solves)
     if name == "l0":
         return L0Engine()
     raise ValueError(f"unknown engine {name!r}; choose gradient, lp or l0")

@@ -156,12 +156,25 @@ def _unit_cotangents(
 
 
 @dataclass
+class _Solves:
+    """LP solves left to one search (all requirement sets and phases together); None: no limit."""
+
+    left: int | None
+
+    def spent(self, floor: int) -> bool:
+        return self.left is not None and self.left <= floor
+
+
+@dataclass
 class _SearchState:
     """What one search for one requirement set carries between LP solves: the sequential-LP phase's
-    margin (it grows after each unconfirmed step) and, per lazy requirement (by index), the units the
-    concrete pass saw leave their bounds, which are enforced from then on."""
+    margin (it grows after each unconfirmed step), per lazy requirement (by index) the units the
+    concrete pass saw leave their bounds, which are enforced from then on, and the search's LP-solve
+    budget with the count the current phase must leave to the next one (``floor``)."""
 
     margin: float
+    solves: _Solves = field(default_factory=lambda: _Solves(None))
+    floor: int = 0
     sticky: dict[int, np.ndarray] = field(default_factory=dict)
 
 
@@ -172,6 +185,11 @@ class LPEngine(Engine):
     ----------
     time_limit : float
         Seconds per search, all LP solves together (HiGHS's ``time_limit`` gets what is left).
+    max_solves : int, optional
+        LP solves per search, all phases together: a limit that does not depend on the machine's load,
+        next to ``time_limit`` (whichever is reached first ends the search). The exact phase may use
+        ``ceil(exact_share * max_solves)`` of them. Benchmarks set it with a generous ``time_limit`` so
+        that coverage figures are reproducible; None (the default): only the clock limits a search.
     max_rounds : int
         Cutting-plane rounds per linearisation.
     relinearise : int
@@ -200,6 +218,7 @@ class LPEngine(Engine):
         self,
         *,
         time_limit: float = 1.0,
+        max_solves: int | None = None,
         max_rounds: int = 40,
         relinearise: int = 3,
         margin: float = 1e-4,
@@ -212,12 +231,15 @@ class LPEngine(Engine):
     ) -> None:
         if time_limit <= 0 or max_rounds < 1 or relinearise < 1 or margin <= 0:
             raise ValueError("time_limit and margin must be > 0, max_rounds and relinearise >= 1")
+        if max_solves is not None and max_solves < 1:
+            raise ValueError(f"max_solves must be >= 1 (LP solves per search) or None, got {max_solves}")
         if not 0 <= exact_share <= 1 or slp_steps < 0 or margin_growth < 1:
             raise ValueError(
                 f"exact_share must be in [0, 1], slp_steps >= 0 and margin_growth >= 1, got {exact_share}, "
                 f"{slp_steps}, {margin_growth}"
             )
         self.time_limit = float(time_limit)
+        self.max_solves = None if max_solves is None else int(max_solves)
         self.max_rounds = int(max_rounds)
         self.relinearise = int(relinearise)
         self.margin = float(margin)
@@ -255,11 +277,12 @@ class LPEngine(Engine):
             for op in wrapper.affine_sequence()
         ]
         deadline = time.perf_counter() + self.time_limit
+        solves = _Solves(self.max_solves)
         best: EngineResult | None = None
         reasons = []
         for reqs in options:
             res = self._search_one(
-                wrapper, ops, criterion, condition, reqs, x0, reference, float(epsilon), deadline
+                wrapper, ops, criterion, condition, reqs, x0, reference, float(epsilon), deadline, solves
             )
             if res.candidate is not None and (best is None or res.distance < best.distance):
                 best = res
@@ -280,13 +303,17 @@ class LPEngine(Engine):
         ref: Acts,
         epsilon: float,
         deadline: float,
+        solves: _Solves,
     ) -> EngineResult:
         reason = ""
         # Phase 1, exact: the seed's activation pattern enforced (cutting planes), the minimal perturbation
         # within that linear region; it gets ``exact_share`` of the time (all of it when it is 1).
         share = 0.0 if self._map_level(criterion, reqs) and self.exact_share < 1 else self.exact_share
         phase_end = time.perf_counter() + share * max(deadline - time.perf_counter(), 0.0)
-        state = _SearchState(margin=self.margin)
+        state = _SearchState(margin=self.margin, solves=solves)
+        if solves.left is not None and share < 1:
+            # the exact phase leaves the sequential-LP phase its share of the solves
+            state.floor = solves.left - int(np.ceil(share * solves.left))
         x_lin = x0.float()
         if share > 0:
             for _ in range(self.relinearise):
@@ -315,16 +342,18 @@ class LPEngine(Engine):
                     return EngineResult(cand, distance(cand, x0[0], "linf"), "ok")
                 reason = _UNCONFIRMED
                 x_lin = torch.from_numpy(cand)[None]
-                if time.perf_counter() > phase_end:
+                if time.perf_counter() > phase_end or solves.spent(state.floor):
                     break
         # Phase 2, sequential LP: pattern constraints dropped (the LPs keep only the condition's own rows),
         # each unconfirmed solution becomes the next linearisation point, the units it concretely got
         # wrong are enforced from then on, and the margin grows by ``margin_growth`` per step.
+        state.floor = 0
         x_lin = x0.float()
         override = False
         steps = 0
         args = (wrapper, ops, criterion, reqs, x0.float())
-        while steps < (self.slp_steps if share < 1 else 0) and time.perf_counter() <= deadline:
+        while (steps < (self.slp_steps if share < 1 else 0) and time.perf_counter() <= deadline
+               and not solves.spent(0)):
             steps += 1
             out = self._solve(*args, x_lin, epsilon, deadline, state, pattern=False, override=override)
             if isinstance(out, str) and out.startswith("infeasible") and not override:
@@ -422,6 +451,8 @@ class LPEngine(Engine):
             left = deadline - time.perf_counter()
             if left <= 0:
                 return f"time limit of {self.time_limit} s reached before the LP was solved"
+            if state.solves.spent(state.floor):
+                return f"LP-solve limit of {self.max_solves} per search reached"
             a_fun = sp.csr_matrix(np.vstack(rows)) if rows else sp.csr_matrix((0, n))
             a_ub = sp.vstack([dist_a, sp.hstack([a_fun, sp.csr_matrix((a_fun.shape[0], 1))])], format="csr")
             b_ub = np.concatenate([dist_b, *rhs])
@@ -435,6 +466,8 @@ class LPEngine(Engine):
                 options={"time_limit": max(left, 1e-3)},
             )
             self.solve_times.append(time.perf_counter() - t0)
+            if state.solves.left is not None:
+                state.solves.left -= 1
             self.lp_rows.append(int(a_ub.shape[0]))
             if res.status == 2:
                 return f"infeasible: no perturbation with L_inf <= {eps} meets the condition under the " + (

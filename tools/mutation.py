@@ -1,0 +1,148 @@
+"""Mutation testing of the numerical core with mutmut, module by module (``make mutation``).
+
+Each module is mutated in its own scratch copy of the repository (``src/``, ``tests/``,
+``pyproject.toml`` with a ``[tool.mutmut]`` section naming the module and its fast targeted tests), so
+runs never touch the working tree and a module's figures depend only on its own tests. mutmut runs
+each mutant against the tests that cover the mutated function.
+
+Usage::
+
+    python tools/mutation.py                       # every core module
+    python tools/mutation.py kalman background     # some of them
+    python tools/mutation.py --list
+
+The score is killed / (killed + survived + no tests + suspicious), timeouts counted as killed; a
+mutant no test reaches counts as a survivor. Which surviving mutants are equivalent is a human
+judgement: ``--keep`` leaves each scratch copy so that ``mutmut results`` / ``mutmut show NAME`` can be
+run in it. The summary (JSON) goes to ``out/mutation/summary.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: module -> (files to mutate, the fast tests that judge them)
+MODULES: dict[str, tuple[list[str], list[str]]] = {
+    "kalman": (["src/wamival/track/kalman.py"],
+               ["tests/unit/track/test_kalman.py", "tests/unit/track/test_kalman_conditioning.py",
+                "tests/unit/track/test_multi.py"]),
+    "association": (["src/wamival/track/association.py"],
+                    ["tests/unit/track/test_tracker.py", "tests/unit/track/test_multi.py"]),
+    "background": (["src/wamival/detect/background.py"],
+                   ["tests/unit/detect/test_background_candidates.py",
+                    "tests/unit/detect/test_background_window.py"]),
+    "evaluate": (["src/wamival/detect/evaluate.py"],
+                 ["tests/unit/detect/test_refine_evaluate.py", "tests/unit/detect/test_detection_rule.py"]),
+    "coverage": (["src/wamival/dnntest/coverage/*.py"],
+                 ["tests/unit/dnntest/test_coverage.py", "tests/unit/dnntest/test_coverage_boundaries.py"]),
+    "engines": (["src/wamival/dnntest/engines/*.py"],
+                ["tests/unit/dnntest/test_engines.py", "tests/unit/dnntest/test_engine_results.py"]),
+    "distance": (["src/wamival/validate/distance.py"], ["tests/unit/validate/test_distance.py"]),
+    "adversary": (["src/wamival/validate/adversary.py"],
+                  ["tests/unit/validate/test_adversary_budget.py", "tests/unit/validate/test_replay.py"]),
+    "replay": (["src/wamival/validate/replay.py"], ["tests/unit/validate/test_replay.py"]),
+}
+
+
+def _toml_list(items: list[str]) -> str:
+    return "[" + ", ".join(json.dumps(i) for i in items) + "]"
+
+
+def scratch_copy(module: str, where: Path) -> Path:
+    """A copy of the repository configured to mutate ``module``."""
+    files, tests = MODULES[module]
+    work = where / module
+    shutil.copytree(ROOT / "src", work / "src", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(ROOT / "tests", work / "tests", ignore=shutil.ignore_patterns("__pycache__"))
+    shared = ROOT.parent / "shared"
+    if shared.exists():  # tests reach the shared data as ../shared
+        (where / "shared").unlink(missing_ok=True)
+        (where / "shared").symlink_to(shared.resolve())
+    config = (ROOT / "pyproject.toml").read_text()
+    config += ("\n[tool.mutmut]\n"
+               'source_paths = ["src/"]\n'
+               f"only_mutate = {_toml_list(files)}\n"
+               f"pytest_add_cli_args_test_selection = {_toml_list(tests)}\n"
+               'pytest_add_cli_args = ["-p", "no:cacheprovider", "-q", "--durations=0"]\n')
+    (work / "pyproject.toml").write_text(config)
+    return work
+
+
+def run_module(module: str, where: Path, children: int) -> dict[str, object]:
+    work = scratch_copy(module, where)
+    mutmut = [sys.executable, "-m", "mutmut"]
+    env = {**os.environ, "WAMIVAL_PROGRESS": "0", "PYTHONPATH": ""}
+    t0 = time.perf_counter()
+    with open(work / "mutmut-run.log", "w") as log:
+        subprocess.run([*mutmut, "run", "--max-children", str(children)], cwd=work, env=env, stdout=log,
+                       stderr=subprocess.STDOUT, check=False)
+    seconds = time.perf_counter() - t0
+    subprocess.run([*mutmut, "export-cicd-stats"], cwd=work, env=env, capture_output=True, check=False)
+    stats_file = work / "mutants" / "mutmut-cicd-stats.json"
+    if not stats_file.exists():
+        tail = (work / "mutmut-run.log").read_text()[-2000:]
+        raise RuntimeError(f"mutmut gave no statistics for {module}; the end of its log:\n{tail}")
+    stats = json.loads(stats_file.read_text())
+    survivors = subprocess.run([*mutmut, "results"], cwd=work, env=env, capture_output=True, text=True,
+                               check=False).stdout
+    killed = stats["killed"] + stats["timeout"] + stats["segfault"]
+    judged = killed + stats["survived"] + stats["no_tests"] + stats["suspicious"]
+    return {"module": module, "files": MODULES[module][0], "tests": MODULES[module][1], **stats,
+            "score": killed / judged if judged else None, "seconds": round(seconds, 1),
+            "surviving": [line.strip().split(":")[0] for line in survivors.splitlines()
+                          if line.strip().endswith(("survived", "no tests"))]}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("modules", nargs="*",
+                        help=f"modules to mutate (default: all of {', '.join(MODULES)})")
+    parser.add_argument("--list", action="store_true", help="print the modules and their tests")
+    parser.add_argument("--children", type=int, default=1, help="parallel mutmut workers (default 1)")
+    parser.add_argument("--keep", action="store_true", help="keep the scratch copies (printed)")
+    parser.add_argument("--out", type=Path, default=ROOT / "out" / "mutation")
+    args = parser.parse_args(argv)
+    if args.list:
+        for name, (files, tests) in MODULES.items():
+            print(f"{name:12s} {' '.join(files)}\n{'':12s} judged by {' '.join(tests)}")
+        return 0
+    unknown = [m for m in args.modules if m not in MODULES]
+    if unknown:
+        parser.error(f"unknown module(s) {', '.join(unknown)}; choose from {', '.join(MODULES)}")
+    where = Path(tempfile.mkdtemp(prefix="wamival-mutation-"))
+    args.out.mkdir(parents=True, exist_ok=True)
+    summary_file = args.out / "summary.json"
+    summary = json.loads(summary_file.read_text()) if summary_file.exists() else {}
+    print(f"{'module':12s} {'mutants':>7s} {'killed':>6s} {'survived':>8s} {'no tests':>8s} {'score':>6s} "
+          f"{'s':>6s}")
+    try:
+        for module in args.modules or list(MODULES):
+            row = run_module(module, where, args.children)
+            summary[module] = row
+            tmp = summary_file.with_suffix(".tmp")
+            tmp.write_text(json.dumps(summary, indent=1))
+            tmp.replace(summary_file)
+            score = "n/a" if row["score"] is None else f"{100 * row['score']:.1f}%"
+            print(f"{module:12s} {row['total']:7d} {row['killed'] + row['timeout']:6d} {row['survived']:8d} "
+                  f"{row['no_tests']:8d} {score:>6s} {row['seconds']:6.0f}", flush=True)
+    finally:
+        if args.keep:
+            print(f"scratch copies kept in {where}")
+        else:
+            shutil.rmtree(where, ignore_errors=True)
+    print(f"summary: {summary_file}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
