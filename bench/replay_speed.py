@@ -24,12 +24,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import statistics
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+
+from _timing import Timing, ratio, timed  # bench/
 
 
 def main() -> int:
@@ -128,16 +129,8 @@ def main() -> int:
             return run_tracker(out, start_xy=cache.start_points[target], start_frame=args.start_frame,
                                config=config.track, target_id=target)
 
-        def timed(fn, n):
-            times, result = [], None
-            for _ in range(n):
-                t = time.perf_counter()
-                result = fn()
-                times.append(time.perf_counter() - t)
-            return statistics.median(times), result
-
-        replay_s, a = timed(by_replay, args.repeat)
-        recompute_s, b = timed(by_recompute, max(1, args.repeat // 2))
+        replay_t, a = timed(by_replay, repeats=args.repeat)
+        recompute_t, b = timed(by_recompute, repeats=args.repeat)
         # equal associations; locations up to float differences of the CNNs between batch sizes (the
         # recompute runs a frame's windows in one batch, the replay the perturbed windows alone)
         keys = [st.detection_key for st in a.steps] == [st.detection_key for st in b.steps]
@@ -148,8 +141,10 @@ def main() -> int:
             return run_test(cache, target, args.s, args.k, strategy=make_strategy("miss"),
                             adversary=adversary, thresholds=(config.validate.threshold,), distance="max")
 
-        test_s, record = timed(whole_test, args.repeat)
-        search_s = max(test_s - replay_s, 0.0)
+        test_t, record = timed(whole_test, repeats=args.repeat)
+        # the search is common to both sides: the whole test with the recompute in place of the replay
+        search_s = max(test_t.median - replay_t.median, 0.0)
+        with_recompute = Timing(tuple(search_s + r for r in recompute_t.runs))
 
         spec = WorkerSpec(str(cache.directory), None, config.to_dict(), threads=args.threads)
         task = CampaignTask(RunKey(target, args.s, args.k, "miss", "linf", config.validate.epsilon),
@@ -158,23 +153,26 @@ def main() -> int:
         t = time.perf_counter()
         worker = load_worker(spec)
         load_s = time.perf_counter() - t
-        loaded_s, r_loaded = timed(lambda: run_task(worker, task), args.repeat)
-        per_run_s, r_per_run = timed(lambda: run_task(load_worker(spec), task), args.repeat)
+        loaded_t, r_loaded = timed(lambda: run_task(worker, task), repeats=args.repeat)
+        per_run_t, r_per_run = timed(lambda: run_task(load_worker(spec), task), repeats=args.repeat)
         same_task = r_loaded.same_results(r_per_run)
     h, w = scene.shape
     print(f"scene: {args.preset} {w}x{h} px, frames 1..{last}; target {target}, Test({args.s},{args.k}), "
           f"{n_windows} perturbed windows, miss linf {config.validate.epsilon:g}; {args.threads} threads")
     print(f"replay cache built in {build_s:.1f} s (one clean detector pass, once per scene)")
-    print(f"attacked track, replay:    {replay_s * 1000:9.1f} ms")
-    print(f"attacked track, recompute: {recompute_s * 1000:9.1f} ms   ratio {recompute_s / replay_s:7.1f}x")
+    print(f"median of {args.repeat} runs after a warm-up run (min-max); ratios from the medians, their "
+          "spread from the extremes")
+    print(f"attacked track, replay:    {replay_t.format('ms', 1e3, 1)}")
+    print(f"attacked track, recompute: {recompute_t.format('ms', 1e3, 1)}   "
+          f"ratio {ratio(recompute_t, replay_t)}")
     print(f"same attacked track on both sides: {same} (same associations, locations within {gap:.1e} px); "
           f"the attack moved it by up to {record.distances.max:.1f} px")
-    print(f"whole Test(s,k) (search + replay + distances + coverage): {test_s * 1000:.1f} ms; with the "
-          f"recompute instead of the replay: {(search_s + recompute_s) * 1000:.1f} ms   ratio "
-          f"{(search_s + recompute_s) / test_s:.1f}x")
+    print(f"whole Test(s,k) (search + replay + distances + coverage): {test_t.format('ms', 1e3, 1)}; with "
+          f"the recompute instead of the replay: {with_recompute.format('ms', 1e3, 1)}   ratio "
+          f"{ratio(with_recompute, test_t)}")
     print(f"campaign task, worker state loaded once ({load_s * 1000:.0f} ms per worker): "
-          f"{loaded_s * 1000:.1f} ms; loaded for every run: {per_run_s * 1000:.1f} ms   ratio "
-          f"{per_run_s / loaded_s:.2f}x; same record: {same_task}")
+          f"{loaded_t.format('ms', 1e3, 1)}; loaded for every run: {per_run_t.format('ms', 1e3, 1)}   "
+          f"ratio {ratio(per_run_t, loaded_t)}; same record: {same_task}")
     return 0 if same and same_task else 1
 
 

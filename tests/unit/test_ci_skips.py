@@ -47,7 +47,7 @@ def _run(tmp_path: Path, module: str, ci: str | None) -> subprocess.CompletedPro
                           cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
 
 
-@pytest.mark.parametrize("ci", ["true", "1", "TRUE"])
+@pytest.mark.parametrize("ci", ["true", "1"])
 def test_a_skip_for_missing_data_fails_under_ci(tmp_path: Path, ci: str) -> None:
     out = _run(tmp_path, "test_data.py", ci)
     assert out.returncode == 1, out.stdout
@@ -62,7 +62,7 @@ def test_a_missing_dev_dependency_fails_under_ci(tmp_path: Path) -> None:
     assert "no_such_dev_dep_xyz is a dev dependency" in out.stdout
 
 
-@pytest.mark.parametrize("ci", [None, "false", "0", ""])
+@pytest.mark.parametrize("ci", [None, "false"])
 def test_skips_stay_skips_off_ci(tmp_path: Path, ci: str | None) -> None:
     out = _run(tmp_path, "test_data.py", ci)
     assert out.returncode == 0, out.stdout

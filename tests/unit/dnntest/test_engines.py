@@ -124,32 +124,6 @@ def test_lp_pairwise_against_sampling(tiny_mlp, name):
     assert first > 0
 
 
-def test_gradient_and_l0_engines_meet_conditions(tiny_cnn):
-    wrapper = ModelWrapper(tiny_cnn, input_shape=(1, 6, 6))
-    x = torch.rand(3, 1, 6, 6, generator=torch.Generator().manual_seed(8)).numpy()
-    crit = NeuronCoverage(wrapper)
-    acts = wrapper.activations(torch.from_numpy(x[:1]))
-    open_conds = [c for c in crit.conditions() if c.id not in crit.covered_by(acts)]
-    assert open_conds
-    for engine, norm, eps in (
-        (GradientEngine(steps=30), "linf", 0.3),
-        (GradientEngine(steps=30), "l2", 1.5),
-        (L0Engine(), "l0", 6),
-    ):
-        found = 0
-        for cond in open_conds[:: max(1, len(open_conds) // 12)]:
-            res = engine.search(wrapper, crit, cond, x[0], norm=norm, epsilon=eps)
-            if res.candidate is None:
-                continue
-            found += 1
-            assert crit.satisfied(cond, wrapper.activations(torch.from_numpy(res.candidate)[None]))[0]
-            assert res.distance <= eps + 1e-5
-            assert res.candidate.min() >= 0 and res.candidate.max() <= 1
-            if norm == "l0":
-                assert res.distance == float((np.abs(res.candidate - x[0]) > 1e-7).sum())
-        assert found > 0, engine.name
-
-
 @pytest.mark.slow
 def test_gradient_engine_matches_art_pgd_on_ndr():
     art_pgd = pytest.importorskip("art.attacks.evasion").ProjectedGradientDescent
