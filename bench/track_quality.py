@@ -230,7 +230,7 @@ def _startup(truths, true_h, targets, shape, args, row, header) -> None:
 
 def _detector_output(scene, args) -> list:
     if args.detections:
-        from wamival.track.detections_io import read_detections_csv
+        from wamival.detect.detections_io import read_detections_csv
 
         return read_detections_csv(args.detections)
     from wamival.config import Config

@@ -182,14 +182,9 @@ def prepare_campaign(campaign: CampaignConfig, *, config: Config, out: str | Pat
     assert targets is not None
     run_config = campaign_run_config(config, campaign)
     models = load_campaign_models(campaign.models)
-    cnn = run_config.cnn
-    arch = {"n_previous": models.dr.n_previous, "dr_window": models.dr.window, "lp_window": models.lp.window,
-            "lp_output": models.lp.output}
-    want = {"n_previous": cnn.n_previous, "dr_window": cnn.dr_window, "lp_window": cnn.lp_window,
-            "lp_output": cnn.lp_output}
-    if arch != want:
-        raise ValueError(f"campaign: the models were trained for {arch} but the configuration asks for "
-                         f"{want}; set the cnn section to match or train new models")
+    from wamival.detect.models import check_models_match
+
+    check_models_match(models, run_config.cnn, context="campaign: ")
     points = {t: truths[first].position_of(t) for t in targets}
     store_config = {"campaign": dataclasses.asdict(campaign), "config": run_config.to_dict(),
                     "models_sha256": models_digest(models)}

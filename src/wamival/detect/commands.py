@@ -127,10 +127,10 @@ def read_stages(path: Path, dr_threshold: float) -> dict[str, dict[int, Any]] | 
 
 
 def run_detect(args: argparse.Namespace, config: Config) -> int:
+    from wamival.detect.detections_io import write_detections_csv
     from wamival.detect.models import load_default_models, load_models
     from wamival.detect.pipeline import detect_scene
     from wamival.scene.directory import open_scene
-    from wamival.track.detections_io import write_detections_csv
 
     _set_threads(config)
     scene = open_scene(args.scene)
@@ -152,9 +152,9 @@ def evaluate_files(scene_dir: Path, detections: Path, *, config: Config, radius:
     all saw, from the scene's true homographies: what a background model can detect) and for the full
     frame.
     """
+    from wamival.detect.detections_io import read_detections_csv
     from wamival.detect.evaluate import evaluate_detections, evaluate_points, observable_truths
     from wamival.scene.directory import open_scene
-    from wamival.track.detections_io import read_detections_csv
 
     scene = open_scene(scene_dir)
     frames = read_detections_csv(detections)

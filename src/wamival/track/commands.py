@@ -155,8 +155,8 @@ def read_detection_stream(detections: str, homographies: str | None) -> list[Any
         When there are no homographies (neither the file beside the detections nor ``homographies``),
         naming the file and the fix.
     """
+    from wamival.detect.detections_io import homographies_path, read_detections_csv
     from wamival.scene.homographies import read_homographies_csv
-    from wamival.track.detections_io import homographies_path, read_detections_csv
 
     sibling = homographies_path(detections)
     if homographies is None and not sibling.is_file():

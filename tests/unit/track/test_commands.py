@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from wamival.cli import main
+from wamival.detect.detections_io import read_detections_csv, write_detections_csv
 from wamival.scene.directory import open_scene, write_scene
 from wamival.scene.params import preset
 from wamival.scene.synthetic import make_scene
 from wamival.track.commands import parse_point
-from wamival.track.detections_io import read_detections_csv, write_detections_csv
 from wamival.track.evaluate import detections_from_truth, visible_moving_targets
 from wamival.track.track_io import read_track_csv
 

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from wamival.cli import main
+from wamival.detect.detections_io import homographies_path, write_detections_csv
 from wamival.scene.directory import open_scene, write_scene
 from wamival.scene.params import preset
 from wamival.scene.synthetic import make_scene
-from wamival.track.detections_io import homographies_path, write_detections_csv
 from wamival.track.evaluate import detections_from_truth, visible_moving_targets
 from wamival.track.multi import run_multi_tracker
 from wamival.track.multi_io import read_tracks_csv

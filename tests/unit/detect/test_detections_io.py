@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from wamival.track.detections_io import (
+from wamival.detect.detections_io import (
     frames_path,
     homographies_path,
     read_detections_csv,
