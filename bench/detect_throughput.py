@@ -1,21 +1,32 @@
 #!/usr/bin/env python3
-"""Detector throughput: megapixels per second of the full pipeline (registration to detections).
+"""Detector throughput: the full pipeline (registration to detections) against the reference baseline.
 
-Side by side in one run with the reference-style baseline ``../shared/bench/reference_candidates.py``
-(SIFT registration, L float warps with per-template brightness compensation, float64 median,
-scikit-image labelling; it stops at candidates, so it is the cheaper side), on the default (2048x2048)
-and wpafb (12000x10000) presets. Prints each stage's share of our time, the peak extra memory while
-processing (resident set size sampled every 5 ms, above the level with the frames loaded), and the
-ratio to the real-time budget of 150 Mpx/s (a 12000x10000 frame every 0.8 s).
+One run measures, on the same frames and under the same load:
 
-Also times the background median alone: uint8 selection network vs ``np.median`` of the float stack.
+- the reference-style baseline ``../shared/bench/reference_candidates.py`` (SIFT registration, L float
+  warps with per-template brightness compensation, float64 median, scikit-image labelling; it stops at
+  candidates, so it is the cheaper side), on a central crop of at most ``--reference-max-mpx``;
+- the package's detector in each precision of ``--precisions``: seconds per frame of each stage and
+  its share, peak extra memory (resident set size sampled every 5 ms above the level with the frames
+  loaded);
+- for each CNN: GFLOP/s (multiply-adds x 2 per window, counted from the layers, times the windows it
+  ran on, over the seconds of the network alone) as a fraction of this machine's GEMM rate in the same
+  precision (a square matmul timed in the same run with the same threads);
+- optionally (``--backends``) each CNN on a fixed batch under eager PyTorch, TorchScript freezing
+  and ``torch.compile``, the measurement behind the choice of the inference path.
 
-    python bench/detect_throughput.py [--presets default,wpafb] [--timed 3] [--threads 2]
+Every figure is the median of the timed frames (``--timed``, >= 5 by default) after the warm-up, with
+the min-max spread. The last line is ``full pipeline: X Mpx/s = R x the reference baseline`` for the
+last preset and precision.
+
+    python bench/detect_throughput.py [--presets default,wpafb] [--timed 5] [--precisions fp32,bf16]
+        [--threads 2] [--backends]
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import importlib.util
 import os
 import sys
@@ -26,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "bench" / "reference_candidates.py"
-BUDGET_MPX_S = 150.0
+STAGES = ("registration", "background", "candidates", "windows", "dr", "lp", "refine")
 
 
 def _load_reference():
@@ -69,39 +80,92 @@ class PeakMemory:
         return (self.peak - self.base) / 2**20
 
 
-def run_ours(frames: list[np.ndarray], warm: int) -> dict:
+def spread(values: list[float]) -> str:
+    """``median [min-max]`` of a list of figures."""
+    return f"{np.median(values):.3g} [{min(values):.3g}-{max(values):.3g}]"
+
+
+def network_flops(layers, input_shape: tuple[int, ...]) -> float:
+    """FLOP of one input through ``layers`` (2 per multiply-add of each Conv2d and Linear)."""
+    import torch
+
+    total = 0.0
+
+    def hook(module, inputs, output) -> None:
+        nonlocal total
+        if isinstance(module, torch.nn.Conv2d):
+            k = module.kernel_size[0] * module.kernel_size[1] * module.in_channels // module.groups
+            total += 2.0 * output[0].numel() * k
+        elif isinstance(module, torch.nn.Linear):
+            total += 2.0 * module.in_features * module.out_features
+
+    handles = [m.register_forward_hook(hook) for m in layers.modules()
+               if isinstance(m, (torch.nn.Conv2d, torch.nn.Linear))]
+    with torch.inference_mode():
+        was = layers.training
+        layers.eval()
+        layers(torch.zeros((1, *input_shape)))
+        layers.train(was)
+    for h in handles:
+        h.remove()
+    return total
+
+
+def gemm_rate(precision: str, size: int = 2048, repeat: int = 5) -> list[float]:
+    """GFLOP/s of ``size``-square matmuls in ``precision``, one figure per repeat (after a warm-up)."""
+    import torch
+
+    dtype = torch.bfloat16 if precision == "bf16" else torch.float32
+    gen = torch.Generator().manual_seed(0)
+    a = torch.rand(size, size, generator=gen).to(dtype)
+    b = torch.rand(size, size, generator=gen).to(dtype)
+    a @ b
+    rates = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        a @ b
+        rates.append(2.0 * size**3 / (time.perf_counter() - t0) / 1e9)
+    return rates
+
+
+def run_ours(frames: list[np.ndarray], warm: int, precision: str) -> dict:
     from wamival.config import Config
     from wamival.detect.models import load_default_models
     from wamival.detect.pipeline import Detector
 
-    det = Detector(Config(), load_default_models())
+    config = Config().with_overrides([f"cnn.precision={precision}"])
+    det = Detector(config, load_default_models())
     for f in frames[:warm]:
         det.step(f)
-    stages: dict[str, float] = {}
+    per_frame, stages = [], {k: [] for k in STAGES}
+    windows = {"dr": 0, "lp": 0}
     n_det = 0
     with PeakMemory() as mem:
-        t0 = time.perf_counter()
         for f in frames[warm:]:
+            t0 = time.perf_counter()
             rec = det.step(f)
+            per_frame.append(time.perf_counter() - t0)
             n_det += len(rec.detections)
-            for k, v in rec.timings.items():
-                stages[k] = stages.get(k, 0.0) + v
-        seconds = time.perf_counter() - t0
-    return {"seconds": seconds, "stages": stages, "mem_mb": mem.extra_mb, "outputs": n_det}
+            windows["dr"] += len(rec.dr_windows)
+            windows["lp"] += len(rec.lp_windows)
+            for k in STAGES:
+                stages[k].append(rec.timings.get(k, 0.0))
+    return {"per_frame": per_frame, "stages": stages, "windows": windows, "mem_mb": mem.extra_mb,
+            "outputs": n_det}
 
 
 def run_reference(ref, frames: list[np.ndarray], warm: int, templates: int) -> dict:
     base = ref.ReferenceCandidates(templates=templates)
     for f in frames[:warm]:
         base.step(f)
-    n = 0
+    per_frame, n = [], 0
     with PeakMemory() as mem:
-        t0 = time.perf_counter()
         for f in frames[warm:]:
+            t0 = time.perf_counter()
             out = base.step(f)
+            per_frame.append(time.perf_counter() - t0)
             n += 0 if out is None else len(out)
-        seconds = time.perf_counter() - t0
-    return {"seconds": seconds, "mem_mb": mem.extra_mb, "outputs": n}
+    return {"per_frame": per_frame, "mem_mb": mem.extra_mb, "outputs": n}
 
 
 def _central_crop(shape: tuple[int, int], max_mpx: float) -> tuple[slice, slice]:
@@ -113,28 +177,69 @@ def _central_crop(shape: tuple[int, int], max_mpx: float) -> tuple[slice, slice]
     return slice((h - ch) // 2, (h - ch) // 2 + ch), slice((w - cw) // 2, (w - cw) // 2 + cw)
 
 
-def median_bench(shape: tuple[int, int], n: int = 5, repeat: int = 3) -> tuple[float, float]:
+def median_bench(shape: tuple[int, int], n: int = 5, repeat: int = 5) -> tuple[list[float], float]:
+    """Seconds of the uint8 median network (each repeat) and of one ``np.median`` of the float stack."""
     from wamival.detect.background import median_uint8
 
-    rng = np.random.default_rng(0)
-    stack = rng.integers(0, 256, (n, *shape), dtype=np.uint8)
-    t = []
+    stack = np.random.default_rng(0).integers(0, 256, (n, *shape), dtype=np.uint8)
+    ours = []
     for _ in range(repeat):
         t0 = time.perf_counter()
         median_uint8(stack)
-        t.append(time.perf_counter() - t0)
-    ours = min(t)
+        ours.append(time.perf_counter() - t0)
     t0 = time.perf_counter()
     np.median(stack.astype(np.float64), axis=0)
     return ours, time.perf_counter() - t0
 
 
+def backend_table(precisions: list[str], repeat: int = 5) -> None:
+    """Each CNN on one fixed batch: eager (the package's path), TorchScript freeze, torch.compile."""
+    import torch
+
+    from wamival.detect.inference import InferenceNets
+    from wamival.detect.models import load_default_models
+
+    models = load_default_models()
+    rng = np.random.default_rng(0)
+    print("CNN backends on a fixed batch (median [min-max] ms of", repeat, "calls after 2 warm-up calls)")
+    for name, net, batch in (("N_dr", "dr", 1024), ("N_lp", "lp", 256)):
+        size = getattr(models, net).window
+        x8 = rng.integers(0, 256, (batch, models.n_previous + 1, size, size), dtype=np.uint8)
+        x = (torch.from_numpy(x8).float() / 255.0).contiguous(memory_format=torch.channels_last)
+        for precision in precisions:
+            nets = InferenceNets(models, precision=precision, device="cpu")
+            prepared = nets._net(net)
+            autocast = precision == "bf16"
+
+            def call(f, x=x, autocast=autocast):
+                with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
+                    return f(x)
+
+            with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
+                scripted = torch.jit.freeze(torch.jit.trace(copy.deepcopy(prepared).eval(), x))
+            compiled = torch.compile(copy.deepcopy(prepared))
+            for label, f in (("eager", prepared), ("torchscript", scripted), ("torch.compile", compiled)):
+                t0 = time.perf_counter()
+                call(f)
+                first = time.perf_counter() - t0
+                call(f)
+                times = []
+                for _ in range(repeat):
+                    t0 = time.perf_counter()
+                    call(f)
+                    times.append(1e3 * (time.perf_counter() - t0))
+                print(f"  {name} {precision} {label:14s} {spread(times)} ms  (first call {first:.1f} s)")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--presets", default="default,wpafb")
-    ap.add_argument("--timed", type=int, default=3, help="timed frames after the warm-up")
+    ap.add_argument("--timed", type=int, default=5, help="timed frames after the warm-up (the repeats)")
+    ap.add_argument("--precisions", default="fp32,bf16")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--backends", action="store_true", help="also time the CNN backends (eager, "
+                    "TorchScript, torch.compile) on a fixed batch")
     ap.add_argument("--reference-max-mpx", type=float, default=25.0,
                     help="run the baseline on a central crop of at most this many Mpx (its SIFT doubles "
                          "the frame first: a full 120 Mpx frame needs well over 10 GB)")
@@ -143,42 +248,76 @@ def main(argv: list[str] | None = None) -> int:
     import cv2
     import torch
 
-    from wamival.config import BackgroundConfig
+    from wamival.config import BackgroundConfig, CNNConfig
+    from wamival.detect.cnn import DetectionRefinementNet, LocationPredictionNet
     from wamival.scene.synthetic import make_scene
 
     torch.set_num_threads(args.threads)
     cv2.setNumThreads(args.threads)
+    precisions = args.precisions.split(",")
     ref = _load_reference()
     warm = BackgroundConfig().n_frames
-    print(f"detector throughput, {args.threads} threads, {args.timed} timed frames after {warm} "
-          "warm-up frames")
-    print(f"{'preset':8s} {'side':10s} {'Mpx/s':>8s} {'s/frame':>8s} {'ratio':>6s} {'budget':>7s} "
-          f"{'extra MB':>9s} outputs")
+    cnn = CNNConfig()
+    flop = {"dr": network_flops(DetectionRefinementNet().layers, (cnn.n_previous + 1, cnn.dr_window,
+                                                                  cnn.dr_window)),
+            "lp": network_flops(LocationPredictionNet().layers, (cnn.n_previous + 1, cnn.lp_window,
+                                                                 cnn.lp_window))}
+    print(f"detector throughput: {args.threads} threads, {args.timed} timed frames after {warm} warm-up "
+          f"frames, seed {args.seed}; torch {torch.__version__}, {os.cpu_count()} CPUs seen")
+    print(f"CNN cost per window: N_dr {flop['dr'] / 1e6:.1f} MFLOP, N_lp {flop['lp'] / 1e6:.1f} MFLOP")
+    if args.backends:
+        backend_table(precisions)
+    summary = []
     for name in args.presets.split(","):
         scene = make_scene(name, seed=args.seed, frames=warm + args.timed)
         frames = [f.image for f in scene]
-        mpx = frames[0].size / 1e6 * args.timed
-        ours = run_ours(frames, warm)
+        del scene
+        mpx = frames[0].size / 1e6
         crop = _central_crop(frames[0].shape, args.reference_max_mpx)
         ref_frames = [f[crop] for f in frames]
         base = run_reference(ref, ref_frames, warm, templates=warm)
         del ref_frames
-        ref_mpx = (crop[0].stop - crop[0].start) * (crop[1].stop - crop[1].start) / 1e6 * args.timed
-        o_rate, b_rate = mpx / ours["seconds"], ref_mpx / base["seconds"]
-        ref_side = "reference" if ref_mpx == mpx else "ref(crop)"
-        if ref_mpx != mpx:
-            ch, cw = crop[0].stop - crop[0].start, crop[1].stop - crop[1].start
-            print(f"{'':8s} baseline on the central {ch}x{cw} px crop")
-        for side, r, rate in (("wamival", ours, o_rate), (ref_side, base, b_rate)):
-            print(f"{name:8s} {side:10s} {rate:8.2f} {r['seconds'] / args.timed:8.2f} "
-                  f"{rate / b_rate:6.2f} {rate / BUDGET_MPX_S:7.3f} {r['mem_mb']:9.0f} {r['outputs']}")
-        total = sum(ours["stages"].values())
-        shares = ", ".join(f"{k} {100 * v / total:.0f}%" for k, v in ours["stages"].items())
-        print(f"{'':8s} stage shares (wamival): {shares}")
+        ref_mpx = (crop[0].stop - crop[0].start) * (crop[1].stop - crop[1].start) / 1e6
+        b_rates = [ref_mpx / s for s in base["per_frame"]]
+        b_rate = float(np.median(b_rates))
+        where = "" if ref_mpx == mpx else f" (central {crop[0].stop - crop[0].start}x" \
+                                          f"{crop[1].stop - crop[1].start} crop)"
+        print(f"\n{name} {frames[0].shape[1]}x{frames[0].shape[0]}: reference baseline{where}: "
+              f"{spread(b_rates)} Mpx/s, {spread(base['per_frame'])} s/frame, extra "
+              f"{base['mem_mb']:.0f} MB, {base['outputs']} candidates")
+        for precision in precisions:
+            gemm = gemm_rate(precision)
+            ours = run_ours(frames, warm, precision)
+            rates = [mpx / s for s in ours["per_frame"]]
+            rate = float(np.median(rates))
+            print(f"  wamival {precision}: {spread(rates)} Mpx/s, {spread(ours['per_frame'])} s/frame, "
+                  f"{rate / b_rate:.1f} x the baseline, extra {ours['mem_mb']:.0f} MB, {ours['outputs']} "
+                  "detections")
+            total = sum(float(np.median(v)) for v in ours["stages"].values())
+            print(f"    {'stage':13s} {'s/frame median [min-max]':28s} share")
+            for k in STAGES:
+                med = float(np.median(ours["stages"][k]))
+                print(f"    {k:13s} {spread(ours['stages'][k]):28s} {100 * med / total:4.0f} %")
+            g = float(np.median(gemm))
+            print(f"    GEMM {precision} (2048^3 matmul): {spread(gemm)} GFLOP/s")
+            for net in ("dr", "lp"):
+                seconds = sum(ours["stages"][net])
+                n = ours["windows"][net]
+                if n == 0 or seconds == 0:
+                    print(f"    N_{net}: no windows")
+                    continue
+                gf = flop[net] * n / seconds / 1e9
+                print(f"    N_{net}: {n} windows, {gf:.1f} GFLOP/s = {100 * gf / g:.0f} % of the GEMM rate")
+            summary.append((name, precision, rate, rate / b_rate))
         ours_med, np_med = median_bench(frames[0].shape)
-        print(f"{'':8s} median of 5 frames: uint8 network {ours_med * 1e3:.1f} ms, np.median float "
-              f"{np_med * 1e3:.1f} ms ({np_med / ours_med:.0f}x)")
-        del frames, scene
+        print(f"  median of 5 frames: uint8 network {spread([1e3 * t for t in ours_med])} ms, np.median "
+              f"of the float stack {1e3 * np_med:.0f} ms ({np_med / float(np.median(ours_med)):.0f}x)")
+        del frames
+    print()
+    for name, precision, rate, ratio in summary:
+        print(f"{name} {precision} full pipeline: {rate:.2f} Mpx/s = {ratio:.1f} x the reference baseline")
+    name, precision, rate, ratio = summary[-1]
+    print(f"full pipeline: {rate:.2f} Mpx/s = {ratio:.1f} x the reference baseline")
     return 0
 
 

@@ -116,7 +116,12 @@ class CandidatesConfig:
 
 @dataclass(frozen=True)
 class CNNConfig:
-    """The two CNNs' input geometry."""
+    """The two CNNs' input geometry and how they are run (see :mod:`wamival.detect.inference`).
+
+    ``precision`` ``"fp32"`` is the reference; ``"bf16"`` runs the convolutions and linear layers in
+    bfloat16 (AVX-512 BF16 / AMX on a CPU). ``device`` ``"auto"`` takes a CUDA GPU when PyTorch sees
+    one, else the CPU.
+    """
 
     n_previous: int = 3
     dr_window: int = 21
@@ -124,8 +129,12 @@ class CNNConfig:
     lp_output: int = 15
     batch_size: int = 1024
     threads: int = 0
+    precision: str = "fp32"
+    device: str = "auto"
 
     def __post_init__(self) -> None:
+        _require(self.precision in ("fp32", "bf16"), "cnn.precision", "must be fp32 or bf16")
+        _require(self.device in ("auto", "cpu", "cuda"), "cnn.device", "must be auto, cpu or cuda")
         _require(self.batch_size >= 1, "cnn.batch_size", "must be >= 1")
         _require(self.threads >= 0, "cnn.threads", "must be >= 0 (0: PyTorch's default)")
         _require(self.n_previous >= 0, "cnn.n_previous", "(N) must be >= 0")

@@ -315,7 +315,9 @@ class FrameRecord:
     detections : FrameDetections
         The detections O with provenance; ``cur_from_prev`` is the ESTIMATED homography.
     timings : dict of str to float
-        Seconds spent in each stage on this frame.
+        Seconds spent in each stage on this frame: ``registration``, ``background``, ``candidates``,
+        ``windows`` (cutting both CNNs' windows, blob rules and N_lp placement), ``dr`` and ``lp`` (the
+        networks alone) and ``refine`` (heat-map peaks and the detections).
     """
 
     frame: int

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -34,11 +34,16 @@ CARD_FILE = "model_card.json"
 
 @dataclass(frozen=True, eq=False)
 class DetectorModels:
-    """The trained N_dr and N_lp (in eval mode) with their model card."""
+    """The trained N_dr and N_lp (in eval mode) with their model card.
+
+    ``inference`` holds the copies prepared for fast inference, one per (precision, device), built on
+    first use by :func:`wamival.detect.inference.inference_nets`.
+    """
 
     dr: DetectionRefinementNet
     lp: LocationPredictionNet
     card: dict[str, Any]
+    inference: dict[tuple[str, str], Any] = field(default_factory=dict, repr=False)
 
     @property
     def n_previous(self) -> int:

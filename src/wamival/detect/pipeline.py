@@ -18,16 +18,15 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
 from wamival.check import check_image
-from wamival.config import Config
+from wamival.config import CNNConfig, Config
 from wamival.detect.background import BackgroundModel
 from wamival.detect.candidates import find_candidates
-from wamival.detect.cnn import heatmap, normalise_windows, vehicle_probability
+from wamival.detect.inference import inference_nets
 from wamival.detect.models import DetectorModels, check_models_match
 from wamival.detect.refine import detections_from_outputs, place_lp_windows, route_blobs
-from wamival.detect.registration import estimate_homography
+from wamival.detect.registration import CoarseFeatures, coarse_features, estimate_homography
 from wamival.detect.windows import extract_windows, window_origins
 from wamival.progress import progress as progress_iter
 from wamival.types import (
@@ -52,25 +51,22 @@ def _empty_record(frame: int, registration: RegistrationResult | None, channels:
     )
 
 
-def run_dr(models: DetectorModels, windows: np.ndarray, batch_size: int = 1024) -> np.ndarray:
-    """N_dr vehicle probabilities (K,) float32 for uint8 windows (K, N + 1, S, S), batched, no grad."""
-    out = np.zeros(len(windows), np.float32)
-    with torch.inference_mode():
-        for i in range(0, len(windows), batch_size):
-            logits = models.dr(normalise_windows(windows[i:i + batch_size]))
-            out[i:i + batch_size] = vehicle_probability(logits).numpy()
-    return out
+def run_dr(models: DetectorModels, windows: np.ndarray, cnn: CNNConfig | None = None) -> np.ndarray:
+    """N_dr vehicle probabilities (K,) float32 for uint8 windows (K, N + 1, S, S), batched, no grad.
+
+    ``cnn`` gives ``batch_size``, ``precision`` and ``device`` (default: the reference fp32); the
+    networks run on the copy :func:`wamival.detect.inference.inference_nets` prepares once per pair.
+    """
+    cnn = cnn or CNNConfig()
+    nets = inference_nets(models, precision=cnn.precision, device=cnn.device)
+    return nets.dr_prob(windows, cnn.batch_size)
 
 
-def run_lp(models: DetectorModels, windows: np.ndarray, batch_size: int = 1024) -> np.ndarray:
-    """N_lp heat maps (M, G, G) float32 in [0, 1] for uint8 windows (M, N + 1, S, S), batched, no grad."""
-    g = models.lp.output
-    out = np.zeros((len(windows), g, g), np.float32)
-    with torch.inference_mode():
-        for i in range(0, len(windows), batch_size):
-            logits = models.lp(normalise_windows(windows[i:i + batch_size]))
-            out[i:i + batch_size] = heatmap(logits, g).numpy()
-    return out
+def run_lp(models: DetectorModels, windows: np.ndarray, cnn: CNNConfig | None = None) -> np.ndarray:
+    """N_lp heat maps (M, G, G) float32 in [0, 1] for uint8 windows (M, N + 1, S, S) (see :func:`run_dr`)."""
+    cnn = cnn or CNNConfig()
+    nets = inference_nets(models, precision=cnn.precision, device=cnn.device)
+    return nets.lp_heatmaps(windows, cnn.batch_size)
 
 
 @dataclass(frozen=True, eq=False)
@@ -116,6 +112,7 @@ class FrontEnd:
         self.config = config
         self.background = BackgroundModel(config.background)
         self._previous: np.ndarray | None = None
+        self._previous_features: CoarseFeatures | None = None
         self._next_index = 1
 
     def step(self, image: np.ndarray, index: int | None = None) -> FrontEndResult:
@@ -138,12 +135,14 @@ class FrontEnd:
         registration = None
         cur_from_prev = None
         flags: tuple[str, ...] = ()
+        features = coarse_features(image, config=cfg.registration)
         if self._previous is not None:
-            registration = estimate_homography(self._previous, image, config=cfg.registration)
+            registration = estimate_homography(self._previous, image, config=cfg.registration,
+                                               prev_features=self._previous_features, cur_features=features)
             cur_from_prev = registration.cur_from_prev
             if not registration.ok:
                 flags = ("registration-failed",)
-        self._previous = image
+        self._previous, self._previous_features = image, features
         t1 = time.perf_counter()
         timings["registration"] = t1 - t0
         bg = self.background.update(image, cur_from_prev)
@@ -175,6 +174,8 @@ class Detector:
         self.models = models
         models.dr.eval()
         models.lp.eval()
+        # prepare the inference copies now, so an unavailable device or precision fails before frame 1
+        inference_nets(models, precision=config.cnn.precision, device=config.cnn.device)
         self.front = FrontEnd(config)
 
     def step(self, image: np.ndarray, index: int | None = None) -> FrameRecord:
@@ -205,19 +206,23 @@ class Detector:
         candidates = fe.candidates
         dr_origins = window_origins(candidates.xy, cfg.cnn.dr_window)
         dr_windows = extract_windows(fe.channels, dr_origins, cfg.cnn.dr_window)
-        dr_prob = run_dr(self.models, dr_windows, cfg.cnn.batch_size)
         t4 = time.perf_counter()
-        timings["dr"] = t4 - t3
+        dr_prob = run_dr(self.models, dr_windows, cfg.cnn)
+        t5 = time.perf_counter()
         to_lp = route_blobs(candidates, dr_prob >= cfg.refine.dr_threshold, config=cfg.refine)
         placement = place_lp_windows(candidates, to_lp, config=cfg.refine, cnn=cfg.cnn)
         lp_windows = extract_windows(fe.channels, placement.origins, cfg.cnn.lp_window)
-        lp_heatmaps = run_lp(self.models, lp_windows, cfg.cnn.batch_size)
-        t5 = time.perf_counter()
-        timings["lp"] = t5 - t4
+        t6 = time.perf_counter()
+        lp_heatmaps = run_lp(self.models, lp_windows, cfg.cnn)
+        t7 = time.perf_counter()
         detections = detections_from_outputs(fe.frame, candidates, dr_prob, placement, lp_heatmaps,
                                              config=cfg.refine, cnn=cfg.cnn, cur_from_prev=fe.cur_from_prev,
                                              flags=fe.flags)
-        timings["refine"] = time.perf_counter() - t5
+        t8 = time.perf_counter()
+        timings["windows"] = (t4 - t3) + (t6 - t5)
+        timings["dr"] = t5 - t4
+        timings["lp"] = t7 - t6
+        timings["refine"] = t8 - t7
         return FrameRecord(fe.frame, fe.registration, candidates, dr_origins, dr_windows, dr_prob, to_lp,
                            placement, lp_windows, lp_heatmaps, detections, timings)
 

@@ -21,6 +21,7 @@ frames they map; composition is ``cur_from_older = cur_from_prev @ prev_from_old
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -56,6 +57,39 @@ def _features(image: np.ndarray, config: RegistrationConfig) -> tuple[np.ndarray
     keypoints, descriptors = detector.detectAndCompute(image, None)
     xy = np.array([k.pt for k in keypoints], dtype=np.float32).reshape(-1, 2)
     return xy, descriptors
+
+
+@dataclass(frozen=True, eq=False)
+class CoarseFeatures:
+    """Feature points of one frame on the coarse level, as the coarse registration step uses them.
+
+    Computing them once per frame and handing them to the next frame's registration (as its
+    ``prev_features``) halves the feature detection of a sequence without changing any result.
+
+    Attributes
+    ----------
+    shape : (H, W)
+        The full-resolution frame's shape.
+    scale : float
+        Coarse level / full resolution.
+    xy : ndarray of shape (F, 2), float32
+        Keypoints (x, y) on the coarse level.
+    descriptors : ndarray of shape (F, D) or None
+    """
+
+    shape: tuple[int, int]
+    scale: float
+    xy: np.ndarray
+    descriptors: np.ndarray | None
+
+
+def coarse_features(image: np.ndarray, *, config: RegistrationConfig | None = None) -> CoarseFeatures:
+    """The coarse-level feature points of ``image`` ((H, W) uint8), see :class:`CoarseFeatures`."""
+    config = config or RegistrationConfig()
+    image = check_image(image, "image")
+    scale = _coarse_scale(image.shape, config)
+    xy, des = _features(_reduce(image, scale), config)
+    return CoarseFeatures(image.shape, scale, xy, des)
 
 
 def _match(des_prev: np.ndarray, des_cur: np.ndarray, config: RegistrationConfig) -> np.ndarray:
@@ -131,7 +165,9 @@ def _track_points(prev: np.ndarray, cur: np.ndarray, points: np.ndarray, predict
 
 
 def estimate_homography(prev: np.ndarray, cur: np.ndarray, *,
-                        config: RegistrationConfig | None = None) -> RegistrationResult:
+                        config: RegistrationConfig | None = None,
+                        prev_features: CoarseFeatures | None = None,
+                        cur_features: CoarseFeatures | None = None) -> RegistrationResult:
     """Estimate the homography mapping the previous frame into the current one.
 
     Parameters
@@ -140,6 +176,8 @@ def estimate_homography(prev: np.ndarray, cur: np.ndarray, *,
         Consecutive grey-level frames (row = y, column = x); both must have the same shape.
     config : RegistrationConfig, optional
         Feature type, coarse level, RANSAC threshold, minimum matches, refinement (defaults if None).
+    prev_features, cur_features : CoarseFeatures, optional
+        The frames' :func:`coarse_features` with the same ``config``, when already computed.
 
     Returns
     -------
@@ -160,10 +198,14 @@ def estimate_homography(prev: np.ndarray, cur: np.ndarray, *,
                          f"{cur.shape} (current); resample or crop the sequence to one frame size")
     if min(prev.shape) < 32:
         return _failed(0, 0, f"frame {prev.shape} is too small to register (need at least 32x32 px)")
-    scale = _coarse_scale(prev.shape, config)
-    small_prev, small_cur = _reduce(prev, scale), _reduce(cur, scale)
-    xy_prev, des_prev = _features(small_prev, config)
-    xy_cur, des_cur = _features(small_cur, config)
+    prev_features = prev_features or coarse_features(prev, config=config)
+    cur_features = cur_features or coarse_features(cur, config=config)
+    for name, f in (("prev_features", prev_features), ("cur_features", cur_features)):
+        if f.shape != prev.shape:
+            raise ValueError(f"{name} were computed on a frame of shape {f.shape}, not {prev.shape}")
+    scale = prev_features.scale
+    xy_prev, des_prev = prev_features.xy, prev_features.descriptors
+    xy_cur, des_cur = cur_features.xy, cur_features.descriptors
     if (des_prev is None or des_cur is None or len(xy_prev) < config.min_matches
             or len(xy_cur) < config.min_matches):
         n = 0 if des_prev is None or des_cur is None else min(len(xy_prev), len(xy_cur))

@@ -347,7 +347,7 @@ def replay_frame(record: FrameRecord, windows: Mapping[str, Mapping[int, np.ndar
         shape = record.dr_windows.shape[1:]
         stack = np.stack([_check_window(dr[int(i)], shape, "an N_dr window") for i in idx])
         dr_prob = record.dr_prob.copy()
-        dr_prob[idx] = run_dr(models, stack, config.cnn.batch_size)
+        dr_prob[idx] = run_dr(models, stack, config.cnn)
     if lp:
         idx = np.array(sorted(lp), np.int64)
         if idx.min() < 0 or idx.max() >= len(record.lp_windows):
@@ -356,7 +356,7 @@ def replay_frame(record: FrameRecord, windows: Mapping[str, Mapping[int, np.ndar
         shape = record.lp_windows.shape[1:]
         stack = np.stack([_check_window(lp[int(i)], shape, "an N_lp window") for i in idx])
         lp_heat = record.lp_heatmaps.copy()
-        lp_heat[idx] = run_lp(models, stack, config.cnn.batch_size)
+        lp_heat[idx] = run_lp(models, stack, config.cnn)
     return replay_detections(record, config=config, dr_prob=dr_prob, lp_heatmaps=lp_heat)
 
 

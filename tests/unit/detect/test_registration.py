@@ -10,7 +10,7 @@ import pytest
 from _detect_scenes import make_sequence, texture
 
 from wamival.config import RegistrationConfig
-from wamival.detect.registration import chain, compose, estimate_homography
+from wamival.detect.registration import chain, coarse_features, compose, estimate_homography
 from wamival.geometry import corner_error
 
 WPAFB_CSV = Path(__file__).resolve().parents[4] / "shared" / "data" / "wpafb2009_train_homographies.csv"
@@ -24,6 +24,20 @@ def test_known_homography_recovered() -> None:
     assert result.ok and result.reason == ""
     assert result.n_inliers >= 30
     assert corner_error(result.cur_from_prev, true, prev.shape) < 0.1
+
+
+def test_features_computed_once_give_the_same_homography() -> None:
+    """The detector hands each frame's coarse features on to the next registration."""
+    prev = texture((480, 640), seed=4)
+    true = np.array([[1.0, 0.002, -3.5], [-0.002, 1.0, 2.25], [0.0, 0.0, 1.0]])
+    cur = cv2.warpPerspective(prev, true, (640, 480), flags=cv2.INTER_LINEAR)
+    fresh = estimate_homography(prev, cur)
+    reused = estimate_homography(prev, cur, prev_features=coarse_features(prev),
+                                 cur_features=coarse_features(cur))
+    np.testing.assert_array_equal(reused.cur_from_prev, fresh.cur_from_prev)
+    assert (reused.n_matches, reused.n_inliers) == (fresh.n_matches, fresh.n_inliers)
+    with pytest.raises(ValueError, match="computed on a frame of shape"):
+        estimate_homography(prev, cur, prev_features=coarse_features(prev[:200]))
 
 
 def test_large_translation_is_found() -> None:
