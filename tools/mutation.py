@@ -35,7 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 MODULES: dict[str, tuple[list[str], list[str]]] = {
     "kalman": (["src/wamival/track/kalman.py"],
                ["tests/unit/track/test_kalman.py", "tests/unit/track/test_kalman_conditioning.py",
-                "tests/unit/track/test_multi.py"]),
+                "tests/unit/track/test_kalman_contracts.py", "tests/unit/track/test_multi.py"]),
     "association": (["src/wamival/track/association.py"],
                     ["tests/unit/track/test_tracker.py", "tests/unit/track/test_multi.py"]),
     "background": (["src/wamival/detect/background.py"],
