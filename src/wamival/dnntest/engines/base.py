@@ -40,8 +40,8 @@ class EngineResult:
 @contextlib.contextmanager
 def torch_threads(n: int) -> Iterator[None]:
     """Run the block with ``n`` torch intra-op threads, then restore the previous count. For batch-1
-    work (one candidate, one linearisation) threads cost more than they gain: on the shared 2-core
-    container the LP engine's searches ran 10-20x faster with one thread."""
+    work (one candidate, one linearisation) threads cost more than they gain (BENCHMARKS.md, "DNN test
+    generation", measures the LP engine with one thread and with two)."""
     before = torch.get_num_threads()
     torch.set_num_threads(n)
     try:

@@ -5,8 +5,8 @@ neuron an affine function of the input. The engine minimises ``t`` over perturba
 ``|x + delta - x0| <= t <= epsilon`` element-wise, the input range, and the condition's bounds on unit
 values (``Criterion.requirements``), with SciPy's HiGHS (``scipy.optimize.linprog``) on sparse matrices.
 
-What keeps the LP small (DeepConcolic encodes every neuron of every layer up to the condition, which
-reached 110,929 constraints and minutes per LP on N_dr):
+What keeps the LP small (DeepConcolic encodes every neuron of every layer up to the condition; its LPs
+on N_dr and how long they take are in BENCHMARKS.md, "DNN test generation"):
 
 - only the layers up to the deepest layer the condition names are encoded;
 - the free variables are the input elements in the receptive field of the condition's target units
@@ -21,12 +21,13 @@ reached 110,929 constraints and minutes per LP on N_dr):
 
 That exact phase gets ``exact_share`` of the time. When it finds nothing the concrete pass confirms, a
 sequential-LP phase takes the rest: the pattern constraints are dropped (each LP keeps only the
-condition's own rows: a few dense rows, solved by HiGHS's interior point method, which is 5-10x faster
-than its simplex on these degenerate L_inf LPs), each unconfirmed solution becomes the next linearisation
-point (its own activation pattern), the units of "keep the sign" bounds that the concrete pass saw
-violated are enforced from then on, and the margin grows by ``margin_growth`` per step. Conditions on
-whole feature maps (per-map MC/DC) go straight to this phase (see ``_map_level``). Its solutions are not
-minimal, only within epsilon; the concrete forward pass has the last word in both phases.
+condition's own rows: a few dense rows, solved by HiGHS's interior point method, faster than its simplex
+on these degenerate L_inf LPs, as BENCHMARKS.md measures), each unconfirmed solution becomes the next
+linearisation point (its own activation pattern), the units of "keep the sign" bounds that the concrete
+pass saw violated are enforced from then on, and the margin grows by ``margin_growth`` per step.
+Conditions on whole feature maps (per-map MC/DC) go straight to this phase (see ``_map_level``). Its
+solutions are not minimal, only within epsilon; the concrete forward pass has the last word in both
+phases.
 
 An infeasible LP, a time-out (``time_limit`` seconds per search) or a solution the concrete network does
 not confirm give no candidate and a reason.
@@ -490,7 +491,8 @@ class LPEngine(Engine):
     def _map_level(self, criterion: Criterion, reqs: list[Requirement]) -> bool:
         """Whether a requirement bounds whole feature maps (spatial means): the exact phase then has to
         guess the flipped maps' ReLU states (the whole map on or off) and its LPs are dense and
-        degenerate; on N_dr it confirmed 0-1 of 30 per-map sign-sign conditions, so it is skipped."""
+        degenerate; on N_dr it confirmed almost none of the per-map sign-sign conditions (BENCHMARKS.md),
+        so it is skipped."""
         if criterion.granularity != "feature":
             return False
         kinds = {li.name: li.kind for li in criterion.wrapper.layers}
