@@ -1,8 +1,10 @@
-"""Atomic file output (a result file is either complete or absent, never half-written), canonical JSON."""
+"""Atomic file output (a result file is either complete or absent, never half-written), canonical JSON,
+and the one reader of CSV tables (:func:`read_csv_table`) that every table format's reader starts with."""
 
 from __future__ import annotations
 
 import contextlib
+import csv
 import dataclasses
 import hashlib
 import json
@@ -10,7 +12,7 @@ import os
 import shutil
 import stat
 import tempfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -131,3 +133,58 @@ def canonical_json(value: Any) -> str:
 def config_hash(config: Any) -> str:
     """SHA-256 (hex) of :func:`canonical_json` of ``config``."""
     return hashlib.sha256(canonical_json(config).encode("utf-8")).hexdigest()
+
+
+#: One row of a CSV table: its line number in the file and its values by column name.
+CSVRow = tuple[int, dict[str, str | None]]
+
+
+@contextlib.contextmanager
+def read_csv_table(
+    path: str | os.PathLike[str],
+    columns: Sequence[str],
+    *,
+    what: str,
+    fix: str = "",
+    expected: str | None = None,
+) -> Iterator[Iterator[CSVRow]]:
+    """Open a CSV table with a header row and yield an iterator over its rows.
+
+    Parameters
+    ----------
+    path : path-like
+        The file (UTF-8).
+    columns : sequence of str
+        Columns the header must name; further columns are allowed (and ignored by the readers).
+    what : str
+        What the file is, for the messages (e.g. ``"track file"``).
+    fix : str
+        How to get the file, appended to the message when it does not exist.
+    expected : str, optional
+        What the header should hold, for the missing-column message (default: the columns).
+
+    Yields
+    ------
+    iterator of (int, dict)
+        ``(line, row)`` per data row: ``line`` is the file's line number where the row ends (blank lines
+        counted), ``row`` maps each header name to its text (None where a row is short).
+
+    Raises
+    ------
+    FileNotFoundError
+        When ``path`` is not a file, naming ``what`` and ``fix``.
+    ValueError
+        When the header lacks a column, naming the file and the missing columns.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{what} {path} does not exist" + (f"; {fix}" if fix else ""))
+    with path.open(newline="", encoding="utf-8") as fh:
+        reader = csv.DictReader(fh)
+        missing = [c for c in columns if c not in (reader.fieldnames or [])]
+        if missing:
+            raise ValueError(
+                f"{path}: missing column(s) {', '.join(missing)}; "
+                + (expected or f"expected {','.join(columns)}")
+            )
+        yield ((reader.line_num, row) for row in reader)

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from wamival.io import atomic_directory, atomic_path, write_json_atomic, write_text_atomic
+from wamival.io import atomic_directory, atomic_path, read_csv_table, write_json_atomic, write_text_atomic
 
 
 class Boom(Exception):
@@ -117,3 +117,25 @@ def test_overwrite_replaces_a_file_of_that_name(tmp_path: Path) -> None:
     with atomic_directory(target, overwrite=True) as tmp:
         (tmp / "new.txt").write_text("new")
     assert target.is_dir() and [p.name for p in tmp_path.iterdir()] == ["out"]
+
+
+def test_csv_table_rows_with_their_file_lines(tmp_path: Path) -> None:
+    path = tmp_path / "t.csv"
+    path.write_text("b,a,extra\n1,2,x\n\n3,4\n", encoding="utf-8")
+    with read_csv_table(path, ("a", "b"), what="table") as rows:
+        got = list(rows)
+    assert got == [(2, {"b": "1", "a": "2", "extra": "x"}), (4, {"b": "3", "a": "4", "extra": None})]
+
+
+def test_csv_table_missing_file_and_columns(tmp_path: Path) -> None:
+    with pytest.raises(FileNotFoundError, match=r"track file .*nope\.csv does not exist; write it"):
+        with read_csv_table(tmp_path / "nope.csv", ("a",), what="track file", fix="write it"):
+            raise AssertionError("the body must not run")
+    path = tmp_path / "t.csv"
+    path.write_text("a,c\n1,2\n", encoding="utf-8")
+    with pytest.raises(ValueError, match=r"t\.csv: missing column\(s\) b, d; expected a,b,d$"):
+        with read_csv_table(path, ("a", "b", "d"), what="table"):
+            raise AssertionError("the body must not run")
+    with pytest.raises(ValueError, match=r"missing column\(s\) b; give a, then b$"):
+        with read_csv_table(path, ("a", "b"), what="table", expected="give a, then b"):
+            raise AssertionError("the body must not run")

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from wamival.io import atomic_path
+from wamival.io import atomic_path, read_csv_table
 from wamival.track.multi import MultiTrackResult
 
 COLUMNS = (
@@ -98,20 +98,15 @@ def read_tracks_csv(path: str | os.PathLike[str]) -> TrackRows:
         On a missing column, a malformed row, a track listed twice on one frame, or frames out of order.
     """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(
-            f"tracks file {path} does not exist; write it with `wamival track SCENE --all --tracker multi`"
-        )
     frames, ids, xy = [], [], []
-    with path.open(newline="", encoding="utf-8") as fh:
-        reader = csv.DictReader(fh)
-        missing = [c for c in REQUIRED if c not in (reader.fieldnames or [])]
-        if missing:
-            raise ValueError(
-                f"{path}: missing column(s) {', '.join(missing)}; a tracks file starts with the columns "
-                f"{','.join(REQUIRED)} (one row per track per frame)"
-            )
-        for lineno, row in enumerate(reader, start=2):
+    with read_csv_table(
+        path,
+        REQUIRED,
+        what="tracks file",
+        fix="write it with `wamival track SCENE --all --tracker multi`",
+        expected=f"a tracks file starts with the columns {','.join(REQUIRED)} (one row per track per frame)",
+    ) as rows:
+        for lineno, row in rows:
             try:
                 frame, tid = int(row["frame"] or ""), int(row["track_id"] or "")
                 x, y = float(row["x"] or ""), float(row["y"] or "")

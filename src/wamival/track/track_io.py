@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from wamival.io import atomic_path
+from wamival.io import atomic_path, read_csv_table
 from wamival.types import Track, TrackStep
 
 _NAMES = ("x", "y", "vx", "vy")
@@ -55,15 +55,9 @@ def read_track_csv(path: str | os.PathLike[str], *, target_id: int | None = None
         On a missing column, a malformed row (naming the line), or non-consecutive frames.
     """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"track file {path} does not exist; write it with `wamival track`")
     steps = []
-    with path.open(newline="", encoding="utf-8") as fh:
-        reader = csv.DictReader(fh)
-        missing = [c for c in COLUMNS if c not in (reader.fieldnames or [])]
-        if missing:
-            raise ValueError(f"{path}: missing column(s) {', '.join(missing)}; expected {','.join(COLUMNS)}")
-        for lineno, row in enumerate(reader, start=2):
+    with read_csv_table(path, COLUMNS, what="track file", fix="write it with `wamival track`") as rows:
+        for lineno, row in rows:
             try:
                 frame = int(row["frame"])
                 mean = np.array([float(row[c]) for c in _NAMES])
