@@ -37,7 +37,7 @@ MODULES: dict[str, tuple[list[str], list[str]]] = {
                ["tests/unit/track/test_kalman.py", "tests/unit/track/test_kalman_conditioning.py",
                 "tests/unit/track/test_kalman_contracts.py", "tests/unit/track/test_multi.py"]),
     "association": (["src/wamival/track/association.py"],
-                    ["tests/unit/track/test_tracker.py", "tests/unit/track/test_multi.py"]),
+                    ["tests/unit/track/test_association_contracts.py", "tests/unit/track/test_tracker.py"]),
     "background": (["src/wamival/detect/background.py"],
                    ["tests/unit/detect/test_background_candidates.py",
                     "tests/unit/detect/test_background_window.py",
