@@ -47,9 +47,14 @@ MODULES: dict[str, tuple[list[str], list[str]]] = {
                   "tests/unit/detect/test_evaluate_contracts.py"]),
     "coverage": (["src/wamival/dnntest/coverage/*.py"],
                  ["tests/unit/dnntest/test_coverage.py", "tests/unit/dnntest/test_coverage_boundaries.py"]),
-    "engines": (["src/wamival/dnntest/engines/*.py"],
+    "engines": (["src/wamival/dnntest/engines/base.py", "src/wamival/dnntest/engines/gradient.py",
+                 "src/wamival/dnntest/engines/l0.py"],
                 ["tests/unit/dnntest/test_engines.py", "tests/unit/dnntest/test_engine_results.py"]),
-    "distance": (["src/wamival/validate/distance.py"], ["tests/unit/validate/test_distance.py"]),
+    "lp": (["src/wamival/dnntest/engines/lp.py"],
+           ["tests/unit/dnntest/test_engines.py", "tests/unit/dnntest/test_engine_results.py",
+            "tests/unit/dnntest/test_lp_solve_limit.py"]),
+    "distance": (["src/wamival/validate/distance.py"],
+                 ["tests/unit/validate/test_distance.py", "tests/unit/validate/test_distance_contracts.py"]),
     "adversary": (["src/wamival/validate/adversary.py"],
                   ["tests/unit/validate/test_adversary_budget.py", "tests/unit/validate/test_replay.py"]),
     "replay": (["src/wamival/validate/replay.py"], ["tests/unit/validate/test_replay.py"]),
@@ -75,7 +80,8 @@ def scratch_copy(module: str, where: Path) -> Path:
                'source_paths = ["src/"]\n'
                f"only_mutate = {_toml_list(files)}\n"
                f"pytest_add_cli_args_test_selection = {_toml_list(tests)}\n"
-               'pytest_add_cli_args = ["-p", "no:cacheprovider", "-q", "--durations=0"]\n')
+               # slow tests (the ART cross-check on N_dr) are left to `make test`
+               'pytest_add_cli_args = ["-p", "no:cacheprovider", "-q", "--durations=0", "-m", "not slow"]\n')
     (work / "pyproject.toml").write_text(config)
     return work
 
