@@ -1,0 +1,130 @@
+"""The criteria's requirements (the bounds the engines target) are sound: an input whose unit values,
+computed by hand in NumPy, meet every bound of one alternative meets the condition. Each criterion is
+checked on the tiny MLP over many random inputs against a reference, with a count showing the check
+is not vacuous; a few requirement sets are checked against their definition by hand; and the
+misclassification criterion by known logits.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from wamival.dnntest.coverage import Misclassification, make_criterion, profile
+from wamival.dnntest.model import ModelWrapper
+
+NAMES = ("0", "2", "4")
+
+
+def _values(net, x: np.ndarray) -> dict[str, np.ndarray]:
+    """Pre-activations of the tiny MLP's three layers (B, n), by hand."""
+    out, h = {}, x.astype(np.float64)
+    for k, i in enumerate((0, 2, 4)):
+        w, b = net[i].weight.detach().double().numpy(), net[i].bias.detach().double().numpy()
+        pre = h @ w.T + b
+        out[NAMES[k]] = pre
+        h = np.maximum(pre, 0) if k < 2 else pre
+    return out
+
+
+def _meets(reqs, values: dict[str, np.ndarray]) -> np.ndarray:
+    ok = np.ones(next(iter(values.values())).shape[0], bool)
+    for r in reqs:
+        v = values[r.layer][:, r.units]
+        ok &= np.all((v > r.low) & (v <= r.high), axis=1)
+    return ok
+
+
+@pytest.mark.parametrize(("name", "kwargs"), [
+    ("nc", {"threshold": 0.0}), ("nc", {"threshold": 0.3}),
+    ("ss", {}), ("ds", {}), ("sv", {}), ("dv", {}),
+    ("kmnc", {"k": 3}), ("nbc", {}), ("snac", {}),
+    pytest.param("topk", {"top": 1}, marks=pytest.mark.xfail(
+        strict=True, reason="known defect: top-k's requirement bounds the unit by the reference's other "
+                            "units, which move with the input, so meeting it does not imply the condition")),
+])
+def test_meeting_the_requirements_meets_the_condition(tiny_mlp, name: str, kwargs: dict) -> None:
+    wrapper = ModelWrapper(tiny_mlp, input_shape=(2,), input_range=(-1.0, 1.0))
+    rng = np.random.default_rng(7)
+    train = rng.uniform(-0.5, 0.5, (30, 2)).astype(np.float32)
+    crit = make_criterion(name, wrapper, granularity="neuron", prof=profile(wrapper, train), **kwargs)
+    x = rng.uniform(-1, 1, (400, 2)).astype(np.float32)
+    vals = _values(tiny_mlp, x)
+    acts = wrapper.activations(torch.from_numpy(x))
+    met = 0
+    for x_ref in rng.uniform(-1, 1, (3, 2)).astype(np.float32):
+        ref1 = wrapper.activations(torch.from_numpy(x_ref[None]))
+        ref = {k: v.expand(len(x), *v.shape[1:]) for k, v in ref1.items()}
+        for cond in crit.conditions():
+            options = crit.alternatives(cond, ref1)
+            if isinstance(options, str):
+                continue
+            sat = crit.satisfied(cond, acts, ref if crit.pairwise else None)
+            for reqs in options:
+                inside = _meets(reqs, vals)
+                met += int(inside.sum())
+                assert np.all(sat[inside]), f"{cond.id}: inputs meeting its requirements miss it"
+    assert met > 0, "no input met any requirement: the check would be vacuous"
+
+
+def test_neuron_coverage_requirement_is_the_threshold_on_the_unit(tiny_mlp) -> None:
+    wrapper = ModelWrapper(tiny_mlp, input_shape=(2,), input_range=(-1.0, 1.0))
+    crit = make_criterion("nc", wrapper, threshold=0.25)
+    (req,) = crit.requirements(crit.condition("nc:2:1"))
+    assert req.layer == "2" and req.units.tolist() == [1]
+    assert req.low.tolist() == [0.25] and req.high.tolist() == [np.inf] and not req.lazy
+
+
+def test_sign_sign_requirements_flip_the_condition_and_keep_the_rest(tiny_mlp) -> None:
+    wrapper = ModelWrapper(tiny_mlp, input_shape=(2,), input_range=(-1.0, 1.0))
+    crit = make_criterion("ss", wrapper, granularity="neuron")
+    x_ref = np.array([[0.5, -0.2]], np.float32)
+    v = _values(tiny_mlp, x_ref)
+    ref = wrapper.activations(torch.from_numpy(x_ref))
+    cond = crit.condition("ss:0[1]->2[0]")
+    flip, keep, decision = crit.requirements(cond, ref)
+    assert flip.units.tolist() == [1] and not flip.lazy
+    pos = v["0"][0, 1] > 0
+    assert (flip.low[0], flip.high[0]) == ((-np.inf, 0.0) if pos else (0.0, np.inf))
+    assert keep.lazy and keep.units.tolist() == [0, 2]
+    for u, lo, hi in zip(keep.units, keep.low, keep.high, strict=True):
+        assert (lo, hi) == ((0.0, np.inf) if v["0"][0, u] > 0 else (-np.inf, 0.0))
+    d = v["2"][0, 0]
+    assert decision.layer == "2" and (decision.low[0], decision.high[0]) == (
+        (-np.inf, 0.0) if d > 0 else (0.0, np.inf))
+
+
+def test_value_change_has_a_growing_and_a_shrinking_alternative(tiny_mlp) -> None:
+    wrapper = ModelWrapper(tiny_mlp, input_shape=(2,), input_range=(-1.0, 1.0))
+    crit = make_criterion("sv", wrapper, granularity="neuron")
+    x_ref = np.array([[0.5, -0.2]], np.float32)
+    d = _values(tiny_mlp, x_ref)["2"][0, 0]
+    grow, shrink = crit.alternatives(crit.condition("sv:0[1]->2[0]"),
+                                     wrapper.activations(torch.from_numpy(x_ref)))
+    sigma = crit.value_ratio
+    want_grow = (sigma * d, np.inf) if d > 0 else (-np.inf, sigma * d)
+    want_shrink = (0.0, d / sigma) if d > 0 else (d / sigma, 0.0)
+    np.testing.assert_allclose([grow[-1].low[0], grow[-1].high[0]], want_grow, rtol=1e-6)
+    np.testing.assert_allclose([shrink[-1].low[0], shrink[-1].high[0]], want_shrink, rtol=1e-6)
+
+
+def test_misclassification_by_known_logits(tiny_mlp) -> None:
+    wrapper = ModelWrapper(tiny_mlp, input_shape=(2,), input_range=(-1.0, 1.0))
+    crit = Misclassification(wrapper)
+    (cond,) = crit.conditions()
+    assert cond.id == "misclassify" and cond.layer == "4"
+    grid = np.random.default_rng(2).uniform(-1, 1, (200, 2)).astype(np.float32)
+    grid_labels = _values(tiny_mlp, grid)["4"].argmax(axis=1)
+    other = int(np.nonzero(grid_labels != grid_labels[0])[0][0])
+    x = np.stack([grid[0], grid[other], grid[1]])
+    labels = _values(tiny_mlp, x)["4"].argmax(axis=1)
+    acts = wrapper.activations(torch.from_numpy(x))
+    ref = wrapper.activations(torch.from_numpy(x[:1]))
+    ref3 = {k: v.expand(3, *v.shape[1:]) for k, v in ref.items()}
+    assert crit.satisfied(cond, acts, ref3).tolist() == [False, True, bool(labels[2] != labels[0])]
+    assert crit.covered_by(acts, ref3) == {"misclassify"}
+    assert crit.covered_by({k: v[:1] for k, v in acts.items()}, ref) == set()
+    with pytest.raises(ValueError, match="reference"):
+        crit.satisfied(cond, acts)
+    assert isinstance(crit.requirements(cond, ref), str)
