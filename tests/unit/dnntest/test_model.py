@@ -27,13 +27,15 @@ def test_layers_of_ndr():
     assert [li.relu for li in w.layers] == [True, True, True, True, False]
 
 
-def test_unsupported_layer_is_named():
+def test_a_non_piecewise_linear_layer_is_named_by_the_lp_view():
     net = nn.Sequential(nn.Linear(2, 3), nn.Sequential(nn.Tanh()), nn.Linear(3, 1))
-    with pytest.raises(ValueError, match=r"unsupported layer Tanh at '1\.0'"):
-        ModelWrapper(net, input_shape=(2,))
+    w = ModelWrapper(net, input_shape=(2,))
+    assert [li.name for li in w.layers] == ["0", "2"] and w.layers[0].relu
+    with pytest.raises(ValueError, match=r"Tanh at '1\.0' is not one.*gradient and l0 engines"):
+        w.affine_graph()
 
 
-def test_non_chain_forward_is_refused():
+def test_a_residual_forward_is_traced():
     class Residual(nn.Module):
         def __init__(self) -> None:
             super().__init__()
@@ -41,15 +43,21 @@ def test_non_chain_forward_is_refused():
             self.b = nn.Linear(3, 3)
 
         def forward(self, x: torch.Tensor) -> torch.Tensor:
-            return self.b(x) + self.a(x)
+            return torch.relu(self.b(x) + self.a(x))
 
-    with pytest.raises(ValueError, match="not a chain"):
-        ModelWrapper(Residual(), input_shape=(3,))
+    net = Residual().eval()
+    w = ModelWrapper(net, input_shape=(3,))
+    assert [li.name for li in w.layers] == ["b", "a", "add", "relu"]  # the output is the last layer
+    assert w.feeders("add") == ["b", "a"]
+    x = torch.rand(4, 3, generator=torch.Generator().manual_seed(0))
+    acts = w.activations(x)
+    torch.testing.assert_close(acts["add"], net.b(x) + net.a(x))
 
 
-def test_softmax_only_last():
+def test_softmax_inside_is_a_nonlinearity_the_lp_view_refuses():
+    w = ModelWrapper(nn.Sequential(nn.Linear(2, 2), nn.Softmax(dim=1), nn.Linear(2, 2)), input_shape=(2,))
     with pytest.raises(ValueError, match="Softmax"):
-        ModelWrapper(nn.Sequential(nn.Linear(2, 2), nn.Softmax(dim=1), nn.Linear(2, 2)), input_shape=(2,))
+        w.affine_graph()
 
 
 def test_wrong_shape_and_range(tiny_cnn):

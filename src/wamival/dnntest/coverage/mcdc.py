@@ -1,9 +1,11 @@
 """The MC/DC family for DNNs (Sun, Huang, Kroening, Sharp, Hill, Ashmore, "Structural test coverage
 criteria for deep neural networks", TECS 2019).
 
-Adjacent neuron layers k, k+1; the condition feature psi is a group of
-``max(1, round(cond_ratio * n_k))`` consecutive units of layer k (one unit when ``cond_ratio`` is
-None), the decision feature d one unit of layer k+1. A pair (psi, d) is covered by a pair of inputs
+Pairs of neuron layers (k, l) where k feeds l (``ModelWrapper.feeds``: on a chain, adjacent layers; in
+a residual block, both the block's last convolution and the skip connection's source feed the
+addition); the condition feature psi is a group of ``max(1, round(cond_ratio * n_k))`` consecutive
+units of layer k (one unit when ``cond_ratio`` is
+None), the decision feature d one unit of layer l. A pair (psi, d) is covered by a pair of inputs
 (x1, x2) = (reference, test) when, with sc(S) "every unit of S changes sign", nsc(S) "no unit of S
 changes sign", vc(d) "d keeps its sign, v1(d) != 0 and |v2(d)| >= sigma |v1(d)| or
 |v2(d)| <= |v1(d)| / sigma", and dc(psi) "max over psi of |v2 - v1| <= h":
@@ -34,7 +36,7 @@ from wamival.dnntest.coverage.base import (
     to_numpy,
     unit_values,
 )
-from wamival.dnntest.model import Affine, MaxPoolOp, ModelWrapper
+from wamival.dnntest.model import ModelWrapper, PLGraph
 
 __all__ = ["MCDC", "MCDC_KINDS"]
 
@@ -42,17 +44,21 @@ MCDC_KINDS = ("ss", "ds", "sv", "dv")
 
 
 def _structural_links(
-    wrapper: ModelWrapper, k: int, granularity: str, decisions: np.ndarray | None = None, batch: int = 256
+    wrapper: ModelWrapper,
+    cond: str,
+    dec: str,
+    granularity: str,
+    decisions: np.ndarray | None = None,
+    batch: int = 256,
+    graph: PLGraph | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Connected (decision unit of layer k+1, unit of layer k) pairs: the decision depends on the unit
-    through non-zero weights (ReLU and max-pool pass everything structurally). Batched adjoint of the
-    absolute-weight network between the two layers."""
-    ops = wrapper.affine_sequence()
-    layers = wrapper.layers
-    first = next(i for i, op in enumerate(ops) if isinstance(op, Affine) and op.layer == layers[k].name)
-    last = next(i for i, op in enumerate(ops) if isinstance(op, Affine) and op.layer == layers[k + 1].name)
-    between = [op for op in ops[first + 1 : last + 1] if isinstance(op, (Affine, MaxPoolOp))]
-    dec_info, cond_info = layers[k + 1], layers[k]
+    """Connected (decision unit of layer ``dec``, unit of layer ``cond``) pairs: the decision depends on
+    the unit through non-zero weights (ReLU, max-pool and elementwise operations pass everything
+    structurally). Batched adjoint of the absolute-weight graph between the two layers."""
+    if graph is None:
+        graph = wrapper.affine_graph(structural=True, engine="MC/DC").to(torch.float32)
+    dec_info, cond_info = wrapper.layer(dec), wrapper.layer(cond)
+    start, stop = graph.layer_node[dec], graph.layer_node[cond]
     wanted = np.arange(n_units(dec_info, granularity)) if decisions is None else np.asarray(decisions)
     decs, units = [], []
     for s in range(0, wanted.size, batch):
@@ -63,24 +69,7 @@ def _structural_links(
             g[torch.arange(r), idx] = 1.0
         else:
             g.reshape(r, -1)[torch.arange(r), idx] = 1.0
-        for op in reversed(between):
-            if isinstance(op, Affine) and op.kind == "conv":
-                g = torch.nn.grad.conv2d_input(
-                    (r, *op.in_shape),
-                    op.weight.abs().float(),
-                    g.reshape(r, *op.out_shape),
-                    op.stride,
-                    op.padding,
-                    op.dilation,
-                )
-            elif isinstance(op, Affine):
-                g = g.reshape(r, -1) @ op.weight.abs().float()
-            else:
-                c = op.in_shape[0]
-                ones = torch.ones((c, 1, *op.kernel), dtype=torch.float32)
-                g = torch.nn.grad.conv2d_input(
-                    (r, *op.in_shape), ones, g.reshape(r, *op.out_shape), op.stride, op.padding, groups=c
-                )
+        g = graph.transpose(start, g, stop=stop, magnitude=True)
         reach = unit_values(g.reshape(r, *cond_info.shape), cond_info, granularity) > 0
         d, u = np.nonzero(reach.numpy())
         decs.append(wanted[s : s + batch][d])
@@ -114,65 +103,66 @@ class MCDC(Criterion):
             raise ValueError(f"value_ratio (sigma) must be > 1, got {value_ratio}")
         if distance <= 0:
             raise ValueError(f"distance (h) must be > 0, got {distance}")
-        if len(wrapper.layers) < 2:
-            raise ValueError("MC/DC needs at least two neuron layers")
+        if not wrapper.feeds:
+            raise ValueError("MC/DC needs a neuron layer that feeds another (at least two neuron layers)")
         self.name = kind
         self.kind = kind
         self.value_ratio = float(value_ratio)
         self.distance = float(distance)
-        layers = wrapper.layers
         rng = np.random.default_rng(seed)
         self.groups: dict[str, list[np.ndarray]] = {}
-        group_of: dict[int, np.ndarray] = {}
-        for k in range(len(layers) - 1):
-            nk = n_units(layers[k], granularity)
+        group_of: dict[str, np.ndarray] = {}
+        for lk, _ in wrapper.feeds:
+            if lk in self.groups:
+                continue
+            nk = n_units(wrapper.layer(lk), granularity)
             size = 1 if cond_ratio is None else max(1, round(cond_ratio * nk))
             groups = [np.arange(s, min(s + size, nk)) for s in range(0, nk, size)]
-            self.groups[layers[k].name] = groups
-            group_of[k] = np.repeat(np.arange(len(groups)), [g.size for g in groups])
-        bound = [len(self.groups[layers[k].name]) * n_units(layers[k + 1], granularity) for k in group_of]
+            self.groups[lk] = groups
+            group_of[lk] = np.repeat(np.arange(len(groups)), [g.size for g in groups])
+        bound = [len(self.groups[lk]) * n_units(wrapper.layer(lk1), granularity) for lk, lk1 in wrapper.feeds]
+        graph = wrapper.affine_graph(structural=True, engine="MC/DC").to(torch.float32)
         # Enumerate every connected pair when that is cheap; otherwise draw decision units uniformly and
         # one connected condition feature for each (close to uniform over the connected pairs).
         enumerate_all = sum(bound) <= 8 * max_pairs
         blocks = []
-        for k in group_of:
-            n_dec = n_units(layers[k + 1], granularity)
+        for k, (lk, lk1) in enumerate(wrapper.feeds):
+            n_dec = n_units(wrapper.layer(lk1), granularity)
             if enumerate_all:
-                dec, unit = _structural_links(wrapper, k, granularity)
-                pairs = np.unique(group_of[k][unit].astype(np.int64) * n_dec + dec)
+                dec, unit = _structural_links(wrapper, lk, lk1, granularity, graph=graph)
+                pairs = np.unique(group_of[lk][unit].astype(np.int64) * n_dec + dec)
             else:
                 quota = max(1, round(max_pairs * bound[k] / sum(bound)))
                 drawn = np.unique(rng.integers(0, n_dec, size=quota))
-                dec, unit = _structural_links(wrapper, k, granularity, drawn)
+                dec, unit = _structural_links(wrapper, lk, lk1, granularity, drawn, graph=graph)
                 starts = np.searchsorted(dec, drawn)
                 ends = np.searchsorted(dec, drawn, side="right")
                 pick = starts + (rng.random(drawn.size) * (ends - starts)).astype(np.int64)
-                pairs = np.unique(group_of[k][unit[pick]].astype(np.int64) * n_dec + dec[pick])
-            blocks.append((k, pairs, n_dec))
+                pairs = np.unique(group_of[lk][unit[pick]].astype(np.int64) * n_dec + dec[pick])
+            blocks.append(((lk, lk1), pairs, n_dec))
         total = sum(p.size for _, p, _ in blocks)
         chosen = np.sort(rng.choice(total, size=max_pairs, replace=False)) if total > max_pairs else None
         self.sampled = chosen is not None or not enumerate_all
-        self.pairs: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        #: per (condition layer, decision layer): the condition groups and decision units of each pair
+        self.pairs: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]] = {}
         conds: list[Condition] = []
         start = 0
-        for k, pairs, n in blocks:
+        for (lk, lk1), pairs, n in blocks:
             sel = (
                 pairs
                 if chosen is None
                 else pairs[chosen[(chosen >= start) & (chosen < start + pairs.size)] - start]
             )
             gi, dj = sel // n, sel % n
-            self.pairs[k] = (gi, dj)
-            lk, lk1 = layers[k].name, layers[k + 1].name
+            self.pairs[(lk, lk1)] = (gi, dj)
             for a, b in zip(gi.tolist(), dj.tolist(), strict=True):
                 units = tuple(int(u) for u in self.groups[lk][a])
                 conds.append(Condition(f"{kind}:{lk}[{a}]->{lk1}[{b}]", kind, lk1, b, lk, units, a))
             start += pairs.size
         self._set_conditions(conds)
 
-    def _layer_tests(self, k: int, acts: Acts, reference: Acts) -> tuple[np.ndarray, np.ndarray]:
-        """(B, groups) condition-side truth and (B, n_{k+1}) decision-side truth for layer pair k."""
-        lk, lk1 = self.wrapper.layers[k].name, self.wrapper.layers[k + 1].name
+    def _layer_tests(self, lk: str, lk1: str, acts: Acts, reference: Acts) -> tuple[np.ndarray, np.ndarray]:
+        """(B, groups) condition-side truth on layer lk and (B, n units) decision-side truth on lk1."""
         v1, v2 = to_numpy(self.values(reference, lk)), to_numpy(self.values(acts, lk))
         flip = (v1 > 0) != (v2 > 0)
         n_flip = flip.sum(axis=1, keepdims=True)
@@ -200,12 +190,11 @@ class MCDC(Criterion):
         if reference is None:
             raise ValueError("MC/DC conditions are met by pairs of inputs: pass the reference activations")
         out: set[str] = set()
-        for k, (gi, dj) in self.pairs.items():
+        for (lk, lk1), (gi, dj) in self.pairs.items():
             if gi.size == 0:
                 continue
-            cond, dec = self._layer_tests(k, acts, reference)
+            cond, dec = self._layer_tests(lk, lk1, acts, reference)
             hit = (cond[:, gi] & dec[:, dj]).any(axis=0)
-            lk, lk1 = self.wrapper.layers[k].name, self.wrapper.layers[k + 1].name
             out.update(
                 f"{self.kind}:{lk}[{a}]->{lk1}[{b}]"
                 for a, b in zip(gi[hit].tolist(), dj[hit].tolist(), strict=False)

@@ -35,7 +35,6 @@ not confirm give no candidate and a reason.
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -47,92 +46,54 @@ from scipy.optimize import linprog
 
 from wamival.dnntest.coverage import Acts, Condition, Criterion, Requirement, unit_values
 from wamival.dnntest.engines.base import Engine, EngineResult, distance
-from wamival.dnntest.model import Affine, MaxPoolOp, ModelWrapper, ReLUOp
+from wamival.dnntest.model import MaxPoolOp, ModelWrapper, PLGraph, ReLUOp
 
 __all__ = ["LPEngine"]
 
-Ops = list[Affine | ReLUOp | MaxPoolOp]
 _UNCONFIRMED = "the LP solution is not confirmed by the concrete forward pass (activation pattern changed)"
 
 
 class _Pattern:
-    """The fixed activation pattern at the linearisation point."""
+    """The fixed activation pattern at the linearisation point: ReLU masks by the layer they act on,
+    max-pool arg-maxes by op index."""
 
     def __init__(self) -> None:
         self.masks: dict[str, torch.Tensor] = {}
-        self.free: dict[str, torch.Tensor] = {}
         self.pool_idx: dict[int, torch.Tensor] = {}
-        self.pool_src: dict[int, str] = {}
-        self.in_shapes: list[tuple[int, ...]] = []
 
 
 def _forward(
-    ops: Ops, x: torch.Tensor, pat: _Pattern | None, upto: int
-) -> tuple[dict[str, torch.Tensor], dict[int, torch.Tensor], _Pattern]:
-    """Run ops[0..upto] on x (B, ...): concretely when ``pat`` is None (and record the pattern), else
-    with the pattern fixed. Returns pre-activations by layer, pool inputs by op index, the pattern."""
+    graph: PLGraph, x: torch.Tensor, pat: _Pattern | None, upto: int
+) -> tuple[dict[int, torch.Tensor], _Pattern]:
+    """Run ops 0..upto of the graph on x (B, ...): concretely when ``pat`` is None (and record the
+    pattern), else with the pattern fixed. Returns every op's output (key -1: x) and the pattern."""
     record = pat is None
     pat = _Pattern() if pat is None else pat
-    us: dict[str, torch.Tensor] = {}
-    pool_in: dict[int, torch.Tensor] = {}
-    h = x
-    last = ""
-    shapes = []
-    for i, op in enumerate(ops[: upto + 1]):
-        shapes.append(tuple(h.shape[1:]))
-        if isinstance(op, Affine):
-            h = op(h)
-            us[op.layer] = h
-            last = op.layer
-        elif isinstance(op, ReLUOp):
+    vals: dict[int, torch.Tensor] = {-1: x}
+    for i in range(upto + 1):
+        op = graph.ops[i]
+        ins = [vals[j] for j in graph.inputs[i]]
+        h = ins[0]
+        if isinstance(op, ReLUOp):
             if record:
-                pat.masks[last] = (h[0] > 0).to(h.dtype)
-            h = h * pat.masks[last]
-        else:
-            pool_in[i] = h
+                pat.masks[op.layer] = (h[0] > 0).to(h.dtype)
+            h = h * pat.masks[op.layer]
+        elif isinstance(op, MaxPoolOp):
+            h = h.reshape(h.shape[0], *op.in_shape)
             if record:
                 _, idx = F.max_pool2d(h[:1], op.kernel, op.stride, op.padding, return_indices=True)
                 pat.pool_idx[i] = idx[0].reshape(idx.shape[1], -1)
-                pat.pool_src[i] = last
             idx = pat.pool_idx[i]
             flat = h.reshape(h.shape[0], h.shape[1], -1)
             h = flat.gather(2, idx[None].expand(h.shape[0], -1, -1)).reshape(h.shape[0], *op.out_shape)
-    if record:
-        pat.in_shapes = shapes
-    return us, pool_in, pat
-
-
-def _adjoint(ops: Ops, layer_op: dict[str, int], pat: _Pattern, layer: str, g: torch.Tensor) -> torch.Tensor:
-    """Rows of d(functional)/d(input) for cotangents g (R, *layer shape) on ``layer``'s pre-activation."""
-    r = g.shape[0]
-    i = layer_op[layer]
-    relu_of = {}
-    last = ""
-    for j, op in enumerate(ops):
-        if isinstance(op, Affine):
-            last = op.layer
-        elif isinstance(op, ReLUOp):
-            relu_of[j] = last
-    while i >= 0:
-        op = ops[i]
-        shape_in = pat.in_shapes[i]
-        if isinstance(op, Affine):
-            if op.kind == "conv":
-                g = torch.nn.grad.conv2d_input(
-                    (r, *shape_in), op.weight, g.reshape(r, *op.out_shape), op.stride, op.padding, op.dilation
-                )
-            else:
-                g = (g.reshape(r, -1) @ op.weight).reshape(r, *shape_in)
-        elif isinstance(op, ReLUOp):
-            g = g * pat.masks[relu_of[i]]
         else:
-            idx = pat.pool_idx[i]
-            c = shape_in[0]
-            out = torch.zeros((r, c, int(np.prod(shape_in[1:]))), dtype=g.dtype)
-            out.scatter_add_(2, idx[None].expand(r, -1, -1), g.reshape(r, c, -1))
-            g = out.reshape(r, *shape_in)
-        i -= 1
-    return g.reshape(r, -1)
+            h = op(*ins)
+        vals[i] = h
+    return vals, pat
+
+
+def _layer_values(graph: PLGraph, vals: dict[int, torch.Tensor]) -> dict[str, torch.Tensor]:
+    return {name: vals[i] for name, i in graph.layer_node.items() if i in vals}
 
 
 def _unit_cotangents(
@@ -271,12 +232,7 @@ class LPEngine(Engine):
             return EngineResult(None, float("inf"), f"not covered ({options})")
         # float32 throughout the encoding: float64 convolutions are many times slower on CPUs, and the
         # margins (1e-4) are far above float32 rounding; the concrete forward pass has the last word.
-        ops = [
-            dataclasses.replace(op, weight=op.weight.float(), bias=op.bias.float())
-            if isinstance(op, Affine)
-            else op
-            for op in wrapper.affine_sequence()
-        ]
+        ops = wrapper.affine_graph().to(torch.float32)
         deadline = time.perf_counter() + self.time_limit
         solves = _Solves(self.max_solves)
         best: EngineResult | None = None
@@ -296,7 +252,7 @@ class LPEngine(Engine):
     def _search_one(
         self,
         wrapper: ModelWrapper,
-        ops: Ops,
+        ops: PLGraph,
         criterion: Criterion,
         condition: Condition,
         reqs: list[Requirement],
@@ -383,7 +339,7 @@ class LPEngine(Engine):
     def _solve(
         self,
         wrapper: ModelWrapper,
-        ops: Ops,
+        graph: PLGraph,
         criterion: Criterion,
         reqs: list[Requirement],
         x0: torch.Tensor,
@@ -398,16 +354,15 @@ class LPEngine(Engine):
         """One linearisation's LP (cutting-plane rounds). ``pattern``: enforce the activation pattern at
         ``x_lin`` (the exact phase) rather than keep only the condition's rows (sequential LP);
         ``override``: set the ReLU states of the units a requirement flips."""
-        layer_op = {op.layer: i for i, op in enumerate(ops) if isinstance(op, Affine)}
-        index = {li.name: li.index for li in wrapper.layers}
-        deepest = max(reqs, key=lambda r: index[r.layer]).layer
+        layer_op = graph.layer_node
+        deepest = max(reqs, key=lambda r: layer_op[r.layer]).layer
         upto = layer_op[deepest]
         gran = criterion.granularity
         info = {li.name: li for li in wrapper.layers}
-        _, _, pat = _forward(ops, x_lin, None, upto)
+        _, pat = _forward(graph, x_lin, None, upto)
         overridden = self._overrides(pat, reqs, deepest, info, gran) if override else {}
-        us0, pool0, _ = _forward(ops, x_lin, pat, upto)
-        free = self._receptive_field(ops, pat, reqs, info, gran, layer_op, x0.shape)
+        vals0, _ = _forward(graph, x_lin, pat, upto)
+        free = self._receptive_field(graph, reqs, info, gran, x0.shape)
         n = int(free.numel())
         xl = x_lin.reshape(-1)
         x0f = x0.reshape(-1)
@@ -415,10 +370,13 @@ class LPEngine(Engine):
         rows: list[np.ndarray] = []
         rhs: list[np.ndarray] = []
 
-        def add(layer: str, g: torch.Tensor, sense: np.ndarray, bound: np.ndarray) -> None:
-            """Rows ``sense * f(x') <= bound`` for the functionals with cotangents g on ``layer``."""
-            a = _adjoint(ops, layer_op, pat, layer, g)[:, free].numpy()
-            c = (g.reshape(g.shape[0], -1) * us0[layer].reshape(1, -1)).sum(dim=1).numpy()
+        def add(node: int, g: torch.Tensor, sense: np.ndarray, bound: np.ndarray) -> None:
+            """Rows ``sense * f(x') <= bound`` for the functionals with cotangents g on op ``node``'s
+            output."""
+            r = g.shape[0]
+            a = graph.transpose(node, g, masks=pat.masks, pool_idx=pat.pool_idx).reshape(r, -1)
+            a = a[:, free].numpy()
+            c = (g.reshape(r, -1) * vals0[node].reshape(1, -1)).sum(dim=1).numpy()
             rows.append(sense[:, None] * a)
             rhs.append(bound - sense * c)
 
@@ -431,7 +389,7 @@ class LPEngine(Engine):
                 if ok.any():
                     wts = None if r.weights is None else r.weights[ok]
                     g = _unit_cotangents(li.shape, li.kind, gran, units[ok], wts)
-                    add(r.layer, g, np.full(int(ok.sum()), sense), sense * (vals[ok] + sign * m))
+                    add(layer_op[r.layer], g, np.full(int(ok.sum()), sense), sense * (vals[ok] + sign * m))
 
         margin = self.margin if pattern else state.margin
         for i, r in enumerate(reqs):
@@ -482,7 +440,7 @@ class LPEngine(Engine):
             x_new[free] = xl[free] + torch.from_numpy(res.x[:n]).float()
             x_new = x_new.clamp(lo, hi).reshape(x0.shape)
             added = self._add_violated(
-                ops, pat, x_new, upto, deepest, reqs, overridden, info, gran, add, add_bounds, pattern=pattern
+                graph, pat, x_new, upto, reqs, overridden, info, gran, add, add_bounds, pattern=pattern
             )
             if not added:
                 return x_new[0]
@@ -527,43 +485,29 @@ class LPEngine(Engine):
 
     @staticmethod
     def _receptive_field(
-        ops: Ops,
-        pat: _Pattern,
-        reqs: list[Requirement],
-        info: dict,
-        gran: str,
-        layer_op: dict[str, int],
-        shape: torch.Size,
+        graph: PLGraph, reqs: list[Requirement], info: dict, gran: str, shape: torch.Size
     ) -> torch.Tensor:
         """Flat indices of the input elements the non-lazy requirement units depend on."""
         x = torch.ones(shape, dtype=torch.float32, requires_grad=True)
+        strict = [r for r in reqs if not r.lazy]
         total = torch.zeros((), dtype=torch.float32)
-        for r in reqs:
-            if r.lazy:
-                continue
-            h = x
-            for op in ops[: layer_op[r.layer] + 1]:
-                if isinstance(op, Affine):
-                    w = op.weight.abs()
-                    h = (
-                        F.conv2d(h.reshape(1, *op.in_shape), w, None, op.stride, op.padding, op.dilation)
-                        if op.kind == "conv"
-                        else h.reshape(1, -1) @ w.T
-                    )
-                elif isinstance(op, MaxPoolOp):
-                    h = F.avg_pool2d(h, op.kernel, op.stride, op.padding, count_include_pad=True)
-            li = info[r.layer]
-            total = total + unit_values(h, li, gran)[0, torch.as_tensor(r.units, dtype=torch.long)].sum()
+        if strict:
+            vals = graph.magnitude_forward(x, max(graph.layer_node[r.layer] for r in strict))
+            for r in strict:
+                li = info[r.layer]
+                h = vals[graph.layer_node[r.layer]].reshape(1, *li.shape)
+                total = total + unit_values(h, li, gran)[0, torch.as_tensor(r.units, dtype=torch.long)].sum()
+        if not total.requires_grad:
+            return torch.zeros(0, dtype=torch.long)
         (g,) = torch.autograd.grad(total, x)
         return torch.nonzero(g.reshape(-1) > 0).reshape(-1)
 
     def _add_violated(
         self,
-        ops: Ops,
+        graph: PLGraph,
         pat: _Pattern,
         x_new: torch.Tensor,
         upto: int,
-        deepest: str,
         reqs: list[Requirement],
         overridden: dict[str, torch.Tensor],
         info: dict,
@@ -574,13 +518,14 @@ class LPEngine(Engine):
         pattern: bool,
     ) -> bool:
         """Add the rows of the pattern constraints and lazy bounds that x_new violates; True if any."""
-        us, pool_in, _ = _forward(ops, x_new, pat, upto)
+        vals, _ = _forward(graph, x_new, pat, upto)
         added = False
         tol = 1e-6
         for layer, mask in pat.masks.items():
-            if not pattern or info[layer].index >= info[deepest].index:
+            node = graph.layer_node[layer]
+            if not pattern or node >= upto:
                 continue
-            u = us[layer][0]
+            u = vals[node][0].reshape(mask.shape)
             bad = ((mask > 0) & (u < -tol)) | ((mask == 0) & (u > tol))
             if layer in overridden:
                 bad &= ~overridden[layer]
@@ -591,13 +536,13 @@ class LPEngine(Engine):
                 g = torch.zeros((idx.numel(), *info[layer].shape), dtype=torch.float32)
                 g.reshape(idx.numel(), -1)[torch.arange(idx.numel()), idx] = 1.0
                 sense = np.where(mask.reshape(-1)[idx].numpy() > 0, -1.0, 1.0)
-                add(layer, g, sense, np.zeros(idx.numel()))
+                add(node, g, sense, np.zeros(idx.numel()))
                 added = True
-        for i, h in pool_in.items():
-            src = pat.pool_src[i]
-            if not pattern or info[src].index >= info[deepest].index:
+        for i, op in enumerate(graph.ops[: upto + 1]):
+            if not pattern or not isinstance(op, MaxPoolOp):
                 continue
-            op = ops[i]
+            src = graph.inputs[i][0]
+            h = vals[src].reshape(1, *op.in_shape)
             best, arg = F.max_pool2d(h, op.kernel, op.stride, op.padding, return_indices=True)
             c = h.shape[1]
             sel = pat.pool_idx[i]
@@ -607,24 +552,18 @@ class LPEngine(Engine):
             bad = torch.nonzero(gap > tol)
             if bad.numel():
                 bad = bad[torch.argsort(-gap[bad[:, 0], bad[:, 1]])[: self.max_rows]]
-                mask = pat.masks.get(src, torch.ones(info[src].shape, dtype=torch.float32)).reshape(c, -1)
-                g = torch.zeros((bad.shape[0], c, mask.shape[1]), dtype=torch.float32)
+                g = torch.zeros((bad.shape[0], c, flat.shape[2]), dtype=torch.float32)
                 for r, (ch, w) in enumerate(bad.tolist()):
-                    s, o = int(sel[ch, w]), int(arg.reshape(c, -1)[ch, w])
-                    g[r, ch, s] += mask[ch, s]
-                    g[r, ch, o] -= mask[ch, o]
-                add(
-                    src,
-                    g.reshape(bad.shape[0], *info[src].shape),
-                    np.full(bad.shape[0], -1.0),
-                    np.zeros(bad.shape[0]),
-                )
+                    g[r, ch, int(sel[ch, w])] += 1.0
+                    g[r, ch, int(arg.reshape(c, -1)[ch, w])] -= 1.0
+                add(src, g, np.full(bad.shape[0], -1.0), np.zeros(bad.shape[0]))
                 added = True
         for r in reqs:
             if not r.lazy:
                 continue
             li = info[r.layer]
-            v = unit_values(us[r.layer], li, gran)[0, torch.as_tensor(r.units, dtype=torch.long)].numpy()
+            u = vals[graph.layer_node[r.layer]].reshape(1, *li.shape)
+            v = unit_values(u, li, gran)[0, torch.as_tensor(r.units, dtype=torch.long)].numpy()
             bad = ~((v > r.low) & (v <= r.high))
             if bad.any():
                 sel = np.nonzero(bad)[0][: self.max_rows]
