@@ -64,11 +64,13 @@ class WorkerSpec:
     threads: int = 1
 
 
-def load_campaign_models(models: str | None):  # -> DetectorModels
-    """The campaign's models directory, or the package's shipped models when None."""
-    from wamival.detect.models import load_default_models, load_models
+def load_campaign_models(models: str | None, cnn: Any = None):  # -> DetectorModels
+    """The campaign's models: a directory, a user's pair as ``module:function`` (``cnn``, the run's
+    ``cnn`` section, fills in what its networks do not declare), or the package's shipped models when
+    None."""
+    from wamival.detect.models import resolve_models
 
-    return load_default_models() if models is None else load_models(models)
+    return resolve_models(models, cnn)
 
 
 class CampaignWorker:
@@ -104,7 +106,7 @@ def load_worker(spec: WorkerSpec) -> CampaignWorker:
 
     torch.set_num_threads(spec.threads)
     config = Config.from_dict(spec.config)
-    worker = CampaignWorker(config, load_campaign_models(spec.models),
+    worker = CampaignWorker(config, load_campaign_models(spec.models, config.cnn),
                             ReplayCache.load(spec.cache_dir, config=config))
     probe = worker.adversary("linf", 0.1, engine="auto", criterion="nc")
     for net in ("dr", "lp"):
@@ -181,7 +183,7 @@ def prepare_campaign(campaign: CampaignConfig, *, config: Config, out: str | Pat
     targets = validate_campaign(campaign, n_frames=len(scene), truths=truths)
     assert targets is not None
     run_config = campaign_run_config(config, campaign)
-    models = load_campaign_models(campaign.models)
+    models = load_campaign_models(campaign.models, run_config.cnn)
     from wamival.detect.models import check_models_match
 
     check_models_match(models, run_config.cnn, context="campaign: ")

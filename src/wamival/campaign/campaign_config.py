@@ -4,6 +4,7 @@ Example::
 
     scene = "out/scene"          # scene directory (relative paths are relative to this file)
     models = "out/models"        # models directory; leave out for the package's shipped/cached models
+    # models = "mynets:make_pair"  # or a user's pair, module:function (see wamival.detect.models)
     targets = 5                  # a number: sample among moving vehicles visible for the whole track
     # targets = [3, 8, 12]       # or a list of ground-truth vehicle ids
     start_frame = 6              # first frame of every track (default: scene frame 1)
@@ -60,7 +61,8 @@ class CampaignConfig:
     scene : str
         Scene directory.
     models : str or None
-        Models directory; None for the package's shipped or cached models.
+        Models directory, or a user's pair as ``module:function`` (the module on PYTHONPATH); None for
+        the package's shipped or cached models.
     targets : tuple of int
         Ground-truth vehicle ids to attack (empty when ``sample_targets`` is used).
     sample_targets : int
@@ -212,10 +214,13 @@ class CampaignConfig:
 def _with_paths(config: CampaignConfig, base_dir: Path) -> CampaignConfig:
     import dataclasses
 
+    from wamival.plugins import is_function_spec
+
     def resolve(p: str | None) -> str | None:
         return None if p is None else str(p if Path(p).is_absolute() else Path(base_dir) / p)
 
-    return dataclasses.replace(config, scene=resolve(config.scene), models=resolve(config.models))
+    models = config.models if config.models and is_function_spec(config.models) else resolve(config.models)
+    return dataclasses.replace(config, scene=resolve(config.scene), models=models)
 
 
 def eligible_targets(truths: Mapping[int, GroundTruth], *, start_frame: int, steps: int) -> tuple[int, ...]:
@@ -270,9 +275,11 @@ def validate_campaign(
     ValueError
         Anything else; the message names the key and the fix.
     """
+    from wamival.plugins import is_function_spec
+
     for name in ("scene", "models"):
         value = getattr(config, name)
-        if value is None:
+        if value is None or (name == "models" and is_function_spec(value)):
             continue
         if not Path(value).exists():
             raise FileNotFoundError(

@@ -25,13 +25,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--max-frames", type=int, default=0,
                    help="use at most this many frames per scene (0: all)")
     p.add_argument("--force", action="store_true", help="replace MODELS_DIR if it exists")
+    p.add_argument("--architecture", default=None, metavar="MODULE:FUNCTION",
+                   help="train a user's pair: the function returns the untrained (dr, lp) networks "
+                        "(default: the package's N_dr and N_lp)")
     p.set_defaults(func=run_train)
 
     p = subparsers.add_parser("detect", help="run the moving-vehicle detector over a scene",
                               description="Detect moving vehicles in every frame of a scene directory.")
     p.add_argument("scene", type=Path, metavar="SCENE_DIR")
-    p.add_argument("--models", type=Path, default=None, metavar="DIR",
-                   help="models directory (default: the package's trained pair)")
+    p.add_argument("--models", default=None, metavar="DIR|MODULE:FUNCTION",
+                   help="models directory or a user's pair as module:function (default: the package's "
+                        "trained pair)")
     p.add_argument("--out", required=True, type=Path, metavar="CSV")
     p.set_defaults(func=run_detect)
 
@@ -60,6 +64,10 @@ def run_train(args: argparse.Namespace, config: Config) -> int:
     from wamival.scene.directory import open_scene
 
     _set_threads(config)
+    if args.architecture is not None:
+        from wamival.detect.models import build_user_pair
+
+        build_user_pair(args.architecture, config.cnn, option="--architecture")  # fail before the data
     if args.out.exists() and not args.force:
         raise FileExistsError(f"models directory {args.out} already exists; choose another path or "
                               "pass --force")
@@ -69,7 +77,7 @@ def run_train(args: argparse.Namespace, config: Config) -> int:
         kw.update(epochs_dr=args.epochs, epochs_lp=args.epochs)
     options = TrainingOptions(**kw)
     data = collect_training_data(scenes, config=config, options=options, names=[str(p) for p in args.scenes])
-    models = train_models(data, config=config, options=options)
+    models = train_models(data, config=config, options=options, architecture=args.architecture)
     card = dict(models.card)
     card["scenes"] = [{"path": str(p), **s.metadata()} for p, s in zip(args.scenes, scenes, strict=True)]
     with atomic_directory(args.out, overwrite=args.force) as tmp:
@@ -128,13 +136,13 @@ def read_stages(path: Path, dr_threshold: float) -> dict[str, dict[int, Any]] | 
 
 def run_detect(args: argparse.Namespace, config: Config) -> int:
     from wamival.detect.detections_io import write_detections_csv
-    from wamival.detect.models import load_default_models, load_models
+    from wamival.detect.models import resolve_models
     from wamival.detect.pipeline import detect_scene
     from wamival.scene.directory import open_scene
 
     _set_threads(config)
     scene = open_scene(args.scene)
-    models = load_models(args.models) if args.models else load_default_models()
+    models = resolve_models(args.models, config.cnn)
     records = detect_scene(scene, config=config, models=models)
     write_detections_csv(args.out, [r.detections for r in records])
     write_stages(args.out, records)

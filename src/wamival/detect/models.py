@@ -8,6 +8,17 @@ architecture named by the card, so a missing or mismatched file is a clear ``Val
 ``FileNotFoundError``, not an error deep inside PyTorch.
 
 The package's default pair lives in ``wamival/weights/`` (see :func:`load_default_models`).
+
+A user's pair. ``--models module:function`` (and ``models = "module:function"`` in a campaign file)
+calls ``function()``, which returns the two networks, ``(dr, lp)`` or ``{"dr": ..., "lp": ...}``, of any
+architecture torch can run (:func:`load_user_models`). Their contract is that of the shipped pair: N_dr
+takes (B, N + 1, dr_window, dr_window) windows to (B, 2) logits, N_lp (B, N + 1, lp_window, lp_window)
+to (B, lp_output ** 2) logits. It is read from the networks (``n_previous``, ``window``, ``output``
+attributes where they declare them, the first convolution's input channels, the output of a trial
+batch), the configuration's ``cnn`` section filling in what they do not declare, and checked with a
+clear error; the loader then records it on the networks as the shipped classes have it.
+``wamival train --architecture module:function`` trains such a pair; its card names the function
+(``architecture.source``), so loading that models directory builds the networks with it again.
 """
 
 from __future__ import annotations
@@ -26,6 +37,7 @@ from safetensors.torch import load_file, save_file
 from wamival.config import CNNConfig
 from wamival.detect.cnn import DetectionRefinementNet, LocationPredictionNet
 from wamival.io import atomic_path, write_json_atomic
+from wamival.plugins import is_function_spec, load_function
 
 DR_FILE = "dr.safetensors"
 LP_FILE = "lp.safetensors"
@@ -40,8 +52,8 @@ class DetectorModels:
     first use by :func:`wamival.detect.inference.inference_nets`.
     """
 
-    dr: DetectionRefinementNet
-    lp: LocationPredictionNet
+    dr: torch.nn.Module
+    lp: torch.nn.Module
     card: dict[str, Any]
     inference: dict[tuple[str, str], Any] = field(default_factory=dict, repr=False)
 
@@ -55,10 +67,105 @@ class DetectorModels:
 ARCHITECTURE_KEYS = ("n_previous", "dr_window", "lp_window", "lp_output")
 
 
-def architecture(dr: DetectionRefinementNet, lp: LocationPredictionNet) -> dict[str, int]:
+def architecture(dr: torch.nn.Module, lp: torch.nn.Module) -> dict[str, int]:
     """The architecture parameters a card records and a loader checks."""
     return {"n_previous": dr.n_previous, "dr_window": dr.window, "lp_window": lp.window,
             "lp_output": lp.output}
+
+
+def _first_conv(net: torch.nn.Module) -> torch.nn.Conv2d | None:
+    return next((m for m in net.modules() if isinstance(m, torch.nn.Conv2d)), None)
+
+
+def check_contract(dr: torch.nn.Module, lp: torch.nn.Module, cnn: CNNConfig | dict[str, int], *,
+                   source: str) -> dict[str, int]:
+    """Read a pair's input and output contract and check it; record it on the networks.
+
+    What a network declares (``n_previous``, ``window``, ``output``) is read; ``cnn`` (a configuration
+    section or a card's architecture) fills in the rest. Checked: both networks take the same N; each
+    network's first convolution takes N + 1 channels; N_dr maps (2, N + 1, dr_window, dr_window) zeros to
+    (2, 2) and N_lp (2, N + 1, lp_window, lp_window) to (2, lp_output ** 2). Returns the architecture.
+
+    Raises
+    ------
+    ValueError
+        Naming ``source``, the network and what to change.
+    """
+    want = cnn if isinstance(cnn, dict) else {key: getattr(cnn, key) for key in ARCHITECTURE_KEYS}
+    for name, net in (("N_dr", dr), ("N_lp", lp)):
+        if not isinstance(net, torch.nn.Module):
+            raise ValueError(f"{source}: {name} is a {type(net).__name__}, not a torch.nn.Module")
+    n_dr, n_lp = (int(getattr(net, "n_previous", want["n_previous"])) for net in (dr, lp))
+    if n_dr != n_lp:
+        raise ValueError(f"{source}: N_dr takes N = {n_dr} previous frames but N_lp takes {n_lp}; "
+                         "give both networks the same n_previous")
+    arch = {"n_previous": n_dr, "dr_window": int(getattr(dr, "window", want["dr_window"])),
+            "lp_window": int(getattr(lp, "window", want["lp_window"])),
+            "lp_output": int(getattr(lp, "output", want["lp_output"]))}
+    checks = (("N_dr", dr, arch["dr_window"], (2,), "window"),
+              ("N_lp", lp, arch["lp_window"], (arch["lp_output"] ** 2,), "window / output"))
+    for name, net, size, out_shape, keys in checks:
+        conv = _first_conv(net)
+        if conv is not None and conv.in_channels != n_dr + 1:
+            raise ValueError(f"{source}: {name}'s first convolution takes {conv.in_channels} channels but "
+                             f"a window has N + 1 = {n_dr + 1} (the current frame and N = {n_dr} previous "
+                             "ones); build it for N + 1 channels or set cnn.n_previous")
+        shape = (2, n_dr + 1, size, size)
+        flags = [(m, m.training) for m in net.modules()]
+        net.eval()
+        try:
+            with torch.no_grad():
+                out = net(torch.zeros(shape))
+        except Exception as exc:  # noqa: BLE001 - any failure of the user's forward is the same error
+            raise ValueError(f"{source}: {name} does not take windows of shape {shape} "
+                             f"({type(exc).__name__}: {exc}); build it for the cnn section's windows or "
+                             f"declare its {keys}") from None
+        finally:
+            for m, flag in flags:
+                m.training = flag
+        if not isinstance(out, torch.Tensor) or tuple(out.shape) != (2, *out_shape):
+            got = tuple(out.shape) if isinstance(out, torch.Tensor) else type(out).__name__
+            raise ValueError(f"{source}: {name} maps windows of shape {shape} to {got}, but the detector "
+                             f"needs (B, {out_shape[0]}) logits; change its last layer")
+    for net, attrs in ((dr, {"n_previous": n_dr, "window": arch["dr_window"]}),
+                       (lp, {"n_previous": n_dr, "window": arch["lp_window"], "output": arch["lp_output"]})):
+        for key, value in attrs.items():
+            if not hasattr(net, key):
+                setattr(net, key, value)
+    return arch
+
+
+def build_user_pair(spec: str, cnn: CNNConfig | dict[str, int], *, option: str = "--models"
+                    ) -> tuple[torch.nn.Module, torch.nn.Module, dict[str, Any]]:
+    """Call the user's ``module:function``, check the pair's contract (:func:`check_contract`); return
+    (dr, lp, architecture with ``source``)."""
+    made = load_function(spec, option=option)()
+    if isinstance(made, dict) and {"dr", "lp"} <= set(made):
+        dr, lp = made["dr"], made["lp"]
+    elif isinstance(made, (tuple, list)) and len(made) == 2:
+        dr, lp = made
+    else:
+        raise ValueError(f"{option} {spec}: the function must return the pair (dr, lp) or "
+                         f"{{'dr': ..., 'lp': ...}}, got {type(made).__name__}")
+    arch = check_contract(dr, lp, cnn, source=f"{option} {spec}")
+    return dr.eval(), lp.eval(), {**arch, "source": spec}
+
+
+def load_user_models(spec: str, cnn: CNNConfig | None = None) -> DetectorModels:
+    """A user's pair from ``module:function`` (see the module docstring), in eval mode; ``cnn`` fills in
+    what the networks do not declare (the default ``cnn`` section when None)."""
+    dr, lp, arch = build_user_pair(spec, cnn if cnn is not None else CNNConfig())
+    return DetectorModels(dr, lp, {"architecture": arch})
+
+
+def resolve_models(spec: str | os.PathLike[str] | None, cnn: CNNConfig | None = None) -> DetectorModels:
+    """The models ``--models`` names: None for the shipped pair, ``module:function`` for a user's pair,
+    else a models directory."""
+    if spec is None:
+        return load_default_models()
+    if is_function_spec(str(spec)):
+        return load_user_models(str(spec), cnn)
+    return load_models(spec)
 
 
 def check_models_match(models: DetectorModels, cnn: CNNConfig, *, context: str = "") -> None:
@@ -71,7 +178,7 @@ def check_models_match(models: DetectorModels, cnn: CNNConfig, *, context: str =
                          "set the cnn section to match or train new models")
 
 
-def save_models(directory: str | os.PathLike[str], dr: DetectionRefinementNet, lp: LocationPredictionNet,
+def save_models(directory: str | os.PathLike[str], dr: torch.nn.Module, lp: torch.nn.Module,
                 card: dict[str, Any]) -> Path:
     """Write both networks (float16 safetensors) and ``model_card.json`` into ``directory``.
 
@@ -89,7 +196,8 @@ def save_models(directory: str | os.PathLike[str], dr: DetectionRefinementNet, l
         with atomic_path(directory / name) as tmp:
             save_file(tensors, str(tmp), metadata={"format": "pt", "dtype": "float16"})
     card = dict(card)
-    card["architecture"] = architecture(dr, lp)
+    source = (card.get("architecture") or {}).get("source")
+    card["architecture"] = {**architecture(dr, lp), **({"source": source} if source else {})}
     write_json_atomic(directory / CARD_FILE, card)
     return directory
 
@@ -147,8 +255,12 @@ def load_models(directory: str | os.PathLike[str]) -> DetectorModels:
     except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"{card_path} is not a valid model card (needs architecture.n_previous, dr_window, "
                          f"lp_window, lp_output): {exc!r}") from None
-    dr = DetectionRefinementNet(params["n_previous"], params["dr_window"])
-    lp = LocationPredictionNet(params["n_previous"], params["lp_window"], params["lp_output"])
+    source = arch.get("source")
+    if source:
+        dr, lp, _ = build_user_pair(str(source), params, option=f"{card_path} architecture.source")
+    else:
+        dr = DetectionRefinementNet(params["n_previous"], params["dr_window"])
+        lp = LocationPredictionNet(params["n_previous"], params["lp_window"], params["lp_output"])
     _load_into(dr, directory / DR_FILE)
     _load_into(lp, directory / LP_FILE)
     return DetectorModels(dr, lp, card)

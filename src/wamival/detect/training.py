@@ -35,7 +35,8 @@ from torch import nn
 from wamival import __version__
 from wamival.config import Config
 from wamival.detect.cnn import DetectionRefinementNet, LocationPredictionNet, normalise_windows
-from wamival.detect.models import DetectorModels, architecture
+from wamival.detect.models import DetectorModels, build_user_pair
+from wamival.detect.models import architecture as architecture_of
 from wamival.detect.pipeline import FrontEnd
 from wamival.detect.refine import place_lp_windows, route_blobs
 from wamival.detect.windows import extract_windows, window_origins
@@ -335,8 +336,12 @@ def _lp_metrics(net: LocationPredictionNet, x: np.ndarray, t: np.ndarray, config
 
 
 def train_models(data: TrainingData, *, config: Config, options: TrainingOptions,
-                 show_progress: bool | None = None) -> DetectorModels:
+                 show_progress: bool | None = None, architecture: str | None = None) -> DetectorModels:
     """Train N_dr and N_lp on ``data``; returns the models with a model card (without scene names).
+
+    ``architecture`` (``module:function``) trains a user's pair instead of the package's networks: the
+    function returns the untrained (dr, lp), whose contract is checked against ``config.cnn`` (see
+    :mod:`wamival.detect.models`); the card's ``architecture.source`` names it.
 
     The card holds the architecture, the training options, the data summary, the validation figures of
     both networks, training losses, wall time and the package version.
@@ -344,8 +349,13 @@ def train_models(data: TrainingData, *, config: Config, options: TrainingOptions
     torch.manual_seed(options.seed)
     cnn = config.cnn
     t0 = time.perf_counter()
-    dr = DetectionRefinementNet(cnn.n_previous, cnn.dr_window)
-    lp = LocationPredictionNet(cnn.n_previous, cnn.lp_window, cnn.lp_output)
+    source: dict[str, str] = {}
+    if architecture is not None:
+        dr, lp, arch = build_user_pair(architecture, cnn, option="--architecture")
+        source = {"source": arch["source"]}
+    else:
+        dr = DetectionRefinementNet(cnn.n_previous, cnn.dr_window)
+        lp = LocationPredictionNet(cnn.n_previous, cnn.lp_window, cnn.lp_output)
     tr, va = ~data.dr_split, data.dr_split
     dr_losses = _train_loop(dr, data.dr_windows[tr], data.dr_labels[tr], loss_fn=nn.functional.cross_entropy,
                             epochs=options.epochs_dr, opts=options, desc="train N_dr",
@@ -357,7 +367,7 @@ def train_models(data: TrainingData, *, config: Config, options: TrainingOptions
     card = {
         "package": "wamival",
         "version": __version__,
-        "architecture": architecture(dr, lp),
+        "architecture": {**architecture_of(dr, lp), **source},
         "normalisation": "uint8 grey levels / 255 -> [0, 1]; channel 0 current frame, 1..N previous aligned",
         "training": asdict(options),
         "data": {**data.summary, "dr_windows_train": int(tr.sum()), "dr_windows_validation": int(va.sum()),

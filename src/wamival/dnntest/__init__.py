@@ -1,7 +1,8 @@
 """Coverage-guided test generation for PyTorch models (the DeepConcolic role).
 
-- :mod:`wamival.dnntest.model`: :class:`~wamival.dnntest.model.ModelWrapper` (layer checks, activations,
-  gradients, the affine view with batch norm folded in, train/eval mode restored);
+- :mod:`wamival.dnntest.model`: :class:`~wamival.dnntest.model.ModelWrapper` (any ``nn.Module`` traced
+  with torch.fx: neuron layers, which layers feed which, activations, gradients, the piecewise-linear
+  graph with batch norm folded in for the LP engine, train/eval mode restored);
 - :mod:`wamival.dnntest.coverage`: one module per criterion family: neuron coverage, MC/DC for DNNs
   (ss, ds, sv, dv), DeepGauge (kmnc, nbc, snac, topk) and misclassification, all with
   ``conditions()`` / ``covered_by`` / ``satisfied`` / ``requirements`` / ``coverage``;

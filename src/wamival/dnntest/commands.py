@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import sys
 from pathlib import Path
 
 from wamival.config import Config
@@ -99,20 +98,11 @@ def load_model(spec: str) -> tuple[object, tuple[int, int, int] | None]:
         model = loaded[spec] if isinstance(loaded, dict) else getattr(loaded, spec[1:])
         n_prev, size = int(model.n_previous), int(model.window)
         return model, (n_prev + 1, size, size)
-    if ":" not in spec:
+    from wamival.plugins import is_function_spec, load_function
+
+    if not is_function_spec(spec):
         raise ValueError(f"--model must be ndr, nlp or module:function, got {spec!r}")
-    mod_name, fn_name = spec.split(":", 1)
-    if "" not in sys.path:
-        sys.path.insert(0, "")
-    try:
-        module = importlib.import_module(mod_name)
-    except ImportError as exc:
-        raise ValueError(
-            f"--model {spec}: cannot import {mod_name!r} ({exc}); put it on PYTHONPATH"
-        ) from None
-    fn = getattr(module, fn_name, None)
-    if not callable(fn):
-        raise ValueError(f"--model {spec}: {mod_name} has no function {fn_name!r}")
+    fn = load_function(spec, option="--model")
     return fn(), None
 
 

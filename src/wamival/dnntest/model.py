@@ -728,10 +728,14 @@ class ModelWrapper:
         if self.graph[out].op == "softmax":
             out = self._resolve(self.graph[out].inputs[0])
 
+        instead = (f"{ANY_GRAPH_ENGINES} take any differentiable network" if not structural else
+                   "nc and the DeepGauge criteria take any network")
+
         def refuse(nd: GraphNode, why: str = "") -> ValueError:
             return ValueError(
                 f"{engine} needs a piecewise-linear network, but {nd.what} at {nd.name!r} is not one{why}; "
-                f"it encodes {PIECEWISE_LINEAR}; {ANY_GRAPH_ENGINES} take any differentiable network"
+                f"it encodes {PIECEWISE_LINEAR}{' and elementwise activations' if structural else ''}; "
+                f"{instead}"
             )
 
         for i, nd in enumerate(self.graph):
@@ -761,6 +765,8 @@ class ModelWrapper:
                     mean, scale, beta = _bn_stats(nd.module)
                     op = ChannelAffineOp(scale, beta - mean * scale, in_shapes[0])
             elif nd.op == "relu":
+                if self._resolve(nd.inputs[0]) < 0:
+                    raise refuse(nd, " (a ReLU on the network input; clamp the input range instead)")
                 op = ReLUOp(layer_at[self._resolve(nd.inputs[0])])
             elif nd.op == "maxpool":
                 k, s, p, d, ceil = _pool_args(nd)

@@ -44,8 +44,9 @@ def register(subparsers: Any) -> None:
     parser.add_argument("--homographies", metavar="CSV",
                         help="homographies for --detections (default: the file beside it, "
                         "<stem>_homographies.csv)")
-    parser.add_argument("--models", metavar="DIR",
-                        help="trained CNNs for the detector without --detections (default: the package's)")
+    parser.add_argument("--models", metavar="DIR|MODULE:FUNCTION",
+                        help="trained CNNs for the detector without --detections: a models directory or a "
+                        "user's pair as module:function (default: the package's)")
     parser.add_argument("--out", required=True, metavar="CSV", help="output track CSV")
     parser.add_argument("--plot", metavar="PNG", help="also draw the track over the start frame")
     parser.set_defaults(func=run)
@@ -133,7 +134,7 @@ def parse_point(text: str) -> np.ndarray:
 def _detect(scene: Any, config: Config, last: int, models_dir: str | None) -> list[Any]:
     """Run the package's detector on frames 1..``last`` (the background model needs the earlier frames)."""
     try:
-        from wamival.detect.models import load_default_models, load_models
+        from wamival.detect.models import resolve_models
         from wamival.detect.pipeline import detect_scene
     except ImportError as exc:
         raise ValueError(
@@ -141,7 +142,7 @@ def _detect(scene: Any, config: Config, last: int, models_dir: str | None) -> li
             "--detections FILE with detections written by the detector"
         ) from None
     frames = (scene.frame(i) for i in range(1, last + 1))
-    models = load_models(models_dir) if models_dir else load_default_models()
+    models = resolve_models(models_dir, config.cnn)
     records = detect_scene(frames, config=config, models=models)
     return [record.detections for record in records]
 

@@ -169,3 +169,9 @@ class ResidualCNN(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.head(self.squeeze(self.block2(self.pool(self.block1(self.stem(x))))))
+
+
+def residual_cnn(seed: int = 0) -> ResidualCNN:
+    """The residual CNN of N_dr's size with seeded weights and batch-norm statistics."""
+    torch.manual_seed(seed)
+    return randomise_batch_norms(ResidualCNN(), seed)

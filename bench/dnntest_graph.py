@@ -1,0 +1,151 @@
+"""Seconds per test of the DNN test generator on general graphs against the chain-only path on N_dr.
+
+The chain-only path is N_dr (an ``nn.Sequential`` chain, the package's trained weights); the general
+path is a residual CNN of N_dr's size (``tests/unit/dnntest/graph_nets.py::ResidualCNN``: two residual
+blocks, one with a projection, max-pool, adaptive average pool, 21x21 windows of 4 channels to 2 logits;
+trained here for 300 steps on the tests' synthetic blob task). Both get the same seed inputs (windows
+of that task), the same engine settings and the same iteration budget. For nc (per neuron) and ss (per
+feature map) with the gradient and LP engines it runs ``generate_tests`` ``--repeats`` times after a
+warm-up run and prints the median seconds per test (and per iteration) with the min-max spread, and the
+ratio residual / N_dr (the aim: at most 1.5). With ``--resnet18`` it also runs nc and ss with the
+gradient engine on a torchvision-style ResNet-18 (seeded weights, 3 x 32 x 32 inputs, one run each).
+
+It also times the wrapper alone: ``ModelWrapper.activations`` (the traced graph returning every layer)
+against the same values read with forward hooks on N_dr's modules (what the chain-only wrapper did).
+
+    .venv/bin/python bench/dnntest_graph.py [--iterations 10] [--inputs 20] [--repeats 5] [--resnet18]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from wamival.dnntest.coverage import make_criterion
+from wamival.dnntest.driver import generate_tests
+from wamival.dnntest.engines import GradientEngine, LPEngine
+from wamival.dnntest.model import ModelWrapper
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "unit" / "dnntest"))
+from _toy_task import blob_task, train_classifier  # noqa: E402  (the tests' synthetic task)
+from graph_nets import ResidualCNN, resnet18  # noqa: E402  (the tests' non-chain networks)
+
+
+def _engine(name: str, seed: int):
+    return GradientEngine(steps=50, seed=seed) if name == "gradient" else LPEngine(time_limit=1.0)
+
+
+def _run(wrapper: ModelWrapper, inputs: np.ndarray, crit: str, gran: str, engine: str,
+         args: argparse.Namespace) -> tuple[float, float, int]:
+    """(seconds per test, seconds per iteration, tests) of one run."""
+    criterion = make_criterion(crit, wrapper, granularity=gran, seed=args.seed)
+    suite = generate_tests(wrapper, inputs, criterion=criterion, engine=_engine(engine, args.seed),
+                           norm="linf", epsilon=args.epsilon, budget=args.iterations, seed=args.seed,
+                           progress=False)
+    n = len(suite.inputs)
+    return (suite.seconds / n if n else float("inf")), suite.seconds / max(suite.iterations, 1), n
+
+
+def _median_spread(values: list[float]) -> str:
+    return f"{statistics.median(values):.3f} ({min(values):.3f}-{max(values):.3f})"
+
+
+def _hooks_forward(net: torch.nn.Module, x: torch.Tensor,
+                   modules: list[torch.nn.Module]) -> list[torch.Tensor]:
+    seen: list[torch.Tensor] = []
+    handles = [m.register_forward_hook(lambda _m, _i, out: seen.append(out)) for m in modules]
+    try:
+        with torch.no_grad():
+            net(x)
+    finally:
+        for h in handles:
+            h.remove()
+    return seen
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--iterations", type=int, default=10)
+    ap.add_argument("--inputs", type=int, default=20)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--epsilon", type=float, default=0.1)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--resnet18", action="store_true", help="also run the gradient engine on ResNet-18")
+    args = ap.parse_args()
+    from wamival.detect.models import load_default_models
+
+    ndr = load_default_models().dr.eval()
+    x, y = blob_task(800, seed=1)
+    torch.manual_seed(args.seed)
+    t0 = time.perf_counter()
+    residual = train_classifier(ResidualCNN(), x, y, steps=300, seed=1)
+    print(f"residual CNN trained on the blob task in {time.perf_counter() - t0:.0f} s; torch threads "
+          f"{torch.get_num_threads()}; {args.inputs} seeds, {args.iterations} iterations, median of "
+          f"{args.repeats} runs after a warm-up (min-max)")
+    inputs, _ = blob_task(args.inputs, seed=100 + args.seed)
+    nets = {"N_dr (chain)": ModelWrapper(ndr, input_shape=(4, 21, 21)),
+            "residual CNN (graph)": ModelWrapper(residual, input_shape=(4, 21, 21))}
+    n_params = {k: sum(p.numel() for p in w.model.parameters()) for k, w in nets.items()}
+    print("parameters: " + ", ".join(f"{k} {v:,}" for k, v in n_params.items()))
+
+    batch = torch.from_numpy(inputs)
+    value_modules = [ndr.layers[i] for i in (1, 4, 8, 12, 14)]  # each layer's BN (or the last Linear)
+    times = {"traced": [], "hooks": []}
+    for rep in range(args.repeats + 1):
+        for key in times:
+            t0 = time.perf_counter()
+            for _ in range(20):
+                if key == "traced":
+                    nets["N_dr (chain)"].activations(batch)
+                else:
+                    _hooks_forward(ndr, batch, value_modules)
+            if rep:
+                times[key].append((time.perf_counter() - t0) / 20)
+    ratio = [a / b for a, b in zip(times["traced"], times["hooks"], strict=True)]
+    print(f"N_dr activations of {args.inputs} windows: traced graph {_median_spread(times['traced'])} s, "
+          f"forward hooks {_median_spread(times['hooks'])} s, ratio {_median_spread(ratio)}")
+
+    print(f"{'crit':12} {'engine':8} {'network':22} {'tests':>5} {'s / test':>22} {'s / iteration':>22}")
+    for crit, gran in (("nc", "neuron"), ("ss", "feature")):
+        for engine in ("gradient", "lp"):
+            per_test: dict[str, list[float]] = {}
+            for name, wrapper in nets.items():
+                _run(wrapper, inputs, crit, gran, engine, args)  # warm-up
+                runs = [_run(wrapper, inputs, crit, gran, engine, args) for _ in range(args.repeats)]
+                per_test[name] = [r[0] for r in runs]
+                print(f"{crit + ' ' + gran:12} {engine:8} {name:22} {runs[0][2]:5d} "
+                      f"{_median_spread(per_test[name]):>22} {_median_spread([r[1] for r in runs]):>22}")
+            a, b = per_test["residual CNN (graph)"], per_test["N_dr (chain)"]
+            mid = statistics.median(a) / statistics.median(b)
+            print(f"{'':21} residual / N_dr seconds per test: {mid:.2f} "
+                  f"(spread {min(a) / max(b):.2f}-{max(a) / min(b):.2f})")
+
+    if args.resnet18:
+        net = resnet18()
+        wrapper = ModelWrapper(net, input_shape=(3, 32, 32))
+        seeds = np.random.default_rng(args.seed).random((4, 3, 32, 32)).astype(np.float32)
+        print(f"ResNet-18: {sum(p.numel() for p in net.parameters()):,} parameters, {len(wrapper.layers)} "
+              "neuron layers, 4 random seeds of 3 x 32 x 32")
+        for crit, gran in (("nc", "neuron"), ("ss", "feature")):
+            t0 = time.perf_counter()
+            criterion = make_criterion(crit, wrapper, granularity=gran, seed=args.seed)
+            built = time.perf_counter() - t0
+            suite = generate_tests(wrapper, seeds, criterion=criterion, engine=_engine("gradient", args.seed),
+                                   norm="linf", epsilon=args.epsilon, budget=args.iterations, seed=args.seed,
+                                   progress=False)
+            n = len(suite.inputs)
+            s_iter = suite.seconds / max(suite.iterations, 1)
+            print(f"  {crit} per {gran}: {len(criterion.conditions())} conditions built in {built:.1f} s; "
+                  f"{n} tests in {suite.iterations} iterations, {s_iter:.2f} "
+                  f"s / iteration, {suite.seconds / n if n else float('inf'):.2f} s / test, coverage "
+                  f"{100 * suite.coverage['overall']['ratio']:.3f} %")
+
+
+if __name__ == "__main__":
+    main()
