@@ -131,6 +131,7 @@ def _tiny_residual() -> _TinyResidual:
     net = _TinyResidual().eval()
     with torch.no_grad():
         net.conv2.weight[1, 0] = 0.0  # a structural gap: map 1 of conv2 does not read map 0 of conv1
+        net.conv2.weight[0, 0, 1, 1] = 0.0  # add(0, y, x) reads conv1(0, y, x) only through the skip
     return net
 
 
