@@ -156,13 +156,17 @@ class InferenceNets:
         channels-last copy.
         """
         if name not in self._prepared:
-            net = getattr(self._models, name).layers
+            module = getattr(self._models, name)
+            # the shipped networks are a chain in ``.layers``; a user's pair runs as it is (bf16: unfolded)
+            chain = getattr(module, "layers", None)
+            net = chain if isinstance(chain, nn.Sequential) else module
             if self.precision == "fp32":
                 if net.training:
                     raise ValueError(f"models.{name} is in training mode; call .eval() before inference")
                 prepared = net if self.device.type == "cpu" else copy.deepcopy(net).to(self.device)
             else:
-                prepared = fold_batch_norm(net).to(self.device, memory_format=torch.channels_last)
+                copied = fold_batch_norm(net) if net is chain else copy.deepcopy(net).eval()
+                prepared = copied.to(self.device, memory_format=torch.channels_last)
             self._prepared[name] = prepared
         return self._prepared[name]
 
