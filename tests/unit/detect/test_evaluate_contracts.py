@@ -142,3 +142,42 @@ def test_observable_truths_chain_the_homographies_of_the_previous_frames() -> No
     # a missing homography in the chain leaves the frame without observable vehicles
     gap = observable_truths(truths, {2: _shift(10.0), 4: _shift(10.0)}, (80, 100), n_frames=2)
     assert len(gap[4]) == 0
+
+
+def test_observable_in_frame_bounds_are_inclusive() -> None:
+    """No older frame: only the current frame's own bounds [0, W-1] x [0, H-1] apply."""
+    pts = np.array([[0.0, 5.0], [-0.01, 5.0], [5.0, 0.0], [5.0, -0.01], [99.0, 79.0], [99.01, 5.0],
+                    [5.0, 79.01]])
+    assert observable(pts, (80, 100), []).tolist() == [True, False, True, False, True, False, False]
+
+
+def test_observable_corners_and_edges_of_an_unmoved_frame() -> None:
+    """Identity, margin 1: the footprint is [1, 98] x [1, 78], edges and corners included."""
+    inside = np.array([[1.0, 1.0], [98.0, 1.0], [98.0, 78.0], [1.0, 78.0], [50.0, 1.0], [98.0, 40.0],
+                       [50.0, 78.0], [1.0, 40.0]])
+    outside = inside + np.array([[-0.1, 0.0], [0.1, 0.0], [0.0, 0.1], [0.0, 0.1], [0.0, -0.1], [0.1, 0.0],
+                                 [0.0, 0.1], [-0.1, 0.0]])
+    assert observable(inside, (80, 100), [np.eye(3)]).all()
+    assert not observable(outside, (80, 100), [np.eye(3)]).any()
+
+
+@pytest.mark.parametrize("mirror", [False, True])
+def test_observable_under_a_rotated_older_frame(mirror: bool) -> None:
+    """The older frame turned by 30 degrees about the centre (and mirrored): the centre and points well
+    inside its turned outline are observable, the current frame's corners (outside it) are not."""
+    c, s = np.cos(np.pi / 6), np.sin(np.pi / 6)
+    centre = np.array([49.5, 39.5])
+    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    if mirror:
+        rot = rot @ np.diag([-1.0, 1.0, 1.0])
+    to = np.array([[1.0, 0, centre[0]], [0, 1.0, centre[1]], [0, 0, 1.0]])
+    back = np.array([[1.0, 0, -centre[0]], [0, 1.0, -centre[1]], [0, 0, 1.0]])
+    hom = to @ rot @ back
+    pts = np.array([centre, centre + [20.0, 0.0], centre + [0.0, 20.0], [1.0, 1.0], [98.0, 78.0], [98.0, 1.0]])
+    assert observable(pts, (80, 100), [hom]).tolist() == [True, True, True, False, False, False]
+
+
+@pytest.mark.parametrize("bad", [np.zeros((2, 3)), np.zeros(3)])
+def test_observable_checks_its_points(bad) -> None:
+    with pytest.raises(ValueError, match="xy"):
+        observable(bad, (80, 100), [np.eye(3)])
