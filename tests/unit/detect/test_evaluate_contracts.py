@@ -173,7 +173,8 @@ def test_observable_under_a_rotated_older_frame(mirror: bool) -> None:
     to = np.array([[1.0, 0, centre[0]], [0, 1.0, centre[1]], [0, 0, 1.0]])
     back = np.array([[1.0, 0, -centre[0]], [0, 1.0, -centre[1]], [0, 0, 1.0]])
     hom = to @ rot @ back
-    pts = np.array([centre, centre + [20.0, 0.0], centre + [0.0, 20.0], [1.0, 1.0], [98.0, 78.0], [98.0, 1.0]])
+    pts = np.array([centre, centre + [20.0, 0.0], centre + [0.0, 20.0], [1.0, 1.0], [98.0, 78.0],
+                    [98.0, 1.0]])
     assert observable(pts, (80, 100), [hom]).tolist() == [True, True, True, False, False, False]
 
 
