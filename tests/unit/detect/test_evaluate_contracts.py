@@ -82,7 +82,7 @@ def test_pairs_are_int64_indices() -> None:
     (np.array([[1.0, 1.0]]), np.array([1.0, 1.0, 1.0]), "truth"),
 ])
 def test_bad_points_are_errors_naming_them(det, truth, name) -> None:
-    with pytest.raises(ValueError, match=name):
+    with pytest.raises(ValueError, match=f"^{name} "):
         match_points(det, truth)
 
 
@@ -180,5 +180,5 @@ def test_observable_under_a_rotated_older_frame(mirror: bool) -> None:
 
 @pytest.mark.parametrize("bad", [np.zeros((2, 3)), np.zeros(3)])
 def test_observable_checks_its_points(bad) -> None:
-    with pytest.raises(ValueError, match="xy"):
+    with pytest.raises(ValueError, match="^xy "):
         observable(bad, (80, 100), [np.eye(3)])

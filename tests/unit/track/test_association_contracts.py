@@ -58,9 +58,10 @@ def test_a_small_positive_gate_and_the_default() -> None:
     assert _assoc([[101.0, 50.0]], gate=0.5).index == 0  # 0.2
     assert _assoc([[109.0, 50.0]], gate=1.0).index is None  # 1.8 > 1
     assert associate(MEAN, COV, np.array([[109.0, 50.0]]), H=H, R=R).index == 0  # default gate 2
+    assert associate(MEAN, COV, np.array([[112.5, 50.0]]), H=H, R=R).index is None  # 2.5 > 2
 
 
 @pytest.mark.parametrize("bad", [np.array([[1.0, np.nan]]), np.array([[1.0, 2.0, 3.0]])])
 def test_bad_detections_are_an_error_naming_them(bad) -> None:
-    with pytest.raises(ValueError, match="detections_xy"):
+    with pytest.raises(ValueError, match="^detections_xy "):
         associate(MEAN, COV, bad, H=H, R=R)

@@ -57,14 +57,14 @@ def test_small_positive_noise_levels_are_valid_and_zero_is_not() -> None:
 ])
 def test_bad_states_are_errors_naming_the_argument(mean, cov, name) -> None:
     f, q = constant_velocity_model()
-    with pytest.raises(ValueError, match=name):
+    with pytest.raises(ValueError, match=f"^{name} "):
         predict(mean, cov, F=f, Q=q)
 
 
 @pytest.mark.parametrize("z", [np.array([1.0, np.nan]), np.array([1.0, 2.0, 3.0])])
 def test_bad_measurement_is_an_error_naming_z(z) -> None:
     h, r = measurement_model()
-    with pytest.raises(ValueError, match="z"):
+    with pytest.raises(ValueError, match="^z "):
         innovation(MEAN, COV, z, H=h, R=r)
 
 
@@ -76,7 +76,7 @@ def test_batched_mahalanobis_matches_scipy() -> None:
     np.testing.assert_allclose(mahalanobis_many(MEAN, COV, zs, H=h, R=r), want, rtol=1e-12)
     assert mahalanobis_many(MEAN, COV, np.zeros((0, 2)), H=h, R=r).shape == (0,)
     for bad in (np.array([[1.0, np.nan]]), np.zeros((2, 3))):
-        with pytest.raises(ValueError, match="measurements"):
+        with pytest.raises(ValueError, match="^measurements "):
             mahalanobis_many(MEAN, COV, bad, H=h, R=r)
     with pytest.raises(ValueError, match="mean"):
         mahalanobis_many(np.zeros(3), COV, zs, H=h, R=r)

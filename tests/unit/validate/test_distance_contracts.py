@@ -15,7 +15,7 @@ ORIGINAL = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [3.0, 0.0]])
 @pytest.mark.parametrize(("a", "b", "name"), [(np.array([np.nan, 1.0]), np.zeros(2), "a"),
                                               (np.zeros(2), np.array([1.0, np.inf]), "b")])
 def test_dist_loc_rejects_non_finite_locations_naming_them(a, b, name) -> None:
-    with pytest.raises(ValueError, match=f"{name} must be finite|{name}.*finite|finite.*{name}"):
+    with pytest.raises(ValueError, match=f"^{name} must be finite, got NaN or infinity$"):
         dist_loc(a, b)
 
 
