@@ -11,6 +11,11 @@ Usage::
     python tools/mutation.py kalman background     # some of them
     python tools/mutation.py --list
 
+Cost: mutmut runs each mutant in a fresh fork, so session fixtures are rebuilt per mutant; the
+``adversary`` and ``replay`` modules' tests need the tiny replay cache (a detector pass, ~8 s), which
+makes those two take hours on a 2-core machine, and ``lp`` runs LP searches per mutant; the other
+modules take 1-25 minutes each there.
+
 The score is killed / (killed + survived + no tests + suspicious), timeouts counted as killed; a
 mutant no test reaches counts as a survivor. Which surviving mutants are equivalent is a human
 judgement: ``--keep`` leaves each scratch copy so that ``mutmut results`` / ``mutmut show NAME`` can be
