@@ -128,3 +128,41 @@ def test_misclassification_by_known_logits(tiny_mlp) -> None:
     with pytest.raises(ValueError, match="reference"):
         crit.satisfied(cond, acts)
     assert isinstance(crit.requirements(cond, ref), str)
+
+
+def test_requirement_values_per_unit_and_weighted_over_a_map() -> None:
+    from torch import nn
+
+    from wamival.dnntest.coverage import Requirement
+
+    net = nn.Sequential(nn.Conv2d(1, 2, 1), nn.ReLU(), nn.Flatten(), nn.Linear(8, 1))
+    with torch.no_grad():
+        net[0].weight.copy_(torch.tensor([1.0, -2.0]).reshape(2, 1, 1, 1))
+        net[0].bias.zero_()
+    wrapper = ModelWrapper(net.eval(), input_shape=(1, 2, 2), input_range=(-1.0, 1.0))
+    x = torch.tensor([[[[0.5, -0.25], [1.0, 0.0]]], [[[0.0, 0.0], [0.0, 0.5]]]])
+    acts = wrapper.activations(x)
+    info = wrapper.layer("0")
+    # per feature map: the spatial mean of the pre-activations; map 1 is -2 x the input
+    per_map = Requirement("0", np.array([1, 0]), np.zeros(2), np.ones(2)).values(acts, info, "feature")
+    np.testing.assert_allclose(per_map.numpy(), [[-0.625, 0.3125], [-0.25, 0.125]])
+    per_neuron = Requirement("0", np.array([0, 3, 5]), np.zeros(3), np.ones(3)).values(acts, info, "neuron")
+    np.testing.assert_allclose(per_neuron.numpy(), [[0.5, 0.0, 0.5], [0.0, 0.5, 0.0]])
+    weights = np.array([[0.5, 0.0, 0.0, 0.5], [0.0, 1.0, 1.0, 0.0]])
+    weighted = Requirement("0", np.array([0, 1]), np.zeros(2), np.ones(2), weights=weights).values(
+        acts, info, "feature")
+    np.testing.assert_allclose(weighted.numpy(), [[0.25, -1.5], [0.25, 0.0]])
+
+
+def test_coverage_record_to_dict(tiny_mlp) -> None:
+    wrapper = ModelWrapper(tiny_mlp, input_shape=(2,), input_range=(-1.0, 1.0))
+    crit = make_criterion("nc", wrapper)
+    record = crit.coverage({"nc:0:0", "nc:0:2", "nc:2:1", "not-a-condition"}).to_dict()
+    assert record == {
+        "criterion": "nc",
+        "overall": {"covered": 3, "total": 5, "ratio": 0.6},
+        "per_layer": {"0": {"covered": 2, "total": 3, "ratio": 2 / 3},
+                      "2": {"covered": 1, "total": 2, "ratio": 0.5}},
+    }
+    empty = crit.coverage(set()).to_dict()
+    assert empty["overall"] == {"covered": 0, "total": 5, "ratio": 0.0}
