@@ -60,13 +60,14 @@ def test_aligned_frames_are_zero_outside_their_footprint() -> None:
 
 
 def test_a_constant_light_change_is_removed_in_whole_grey_levels() -> None:
-    bg = np.random.default_rng(1).integers(40, 200, (64, 96), dtype=np.uint8)
-    valid = np.ones(bg.shape, bool)
-    for offset in (17, -23):
+    rng = np.random.default_rng(1)
+    dark = rng.integers(20, 60, (64, 96), dtype=np.uint8)
+    mid = rng.integers(40, 200, (64, 96), dtype=np.uint8)
+    valid = np.ones(mid.shape, bool)
+    for bg, offset in ((mid, 17), (mid, -23), (dark, 150)):
         img = (bg.astype(int) + offset).astype(np.uint8)
-        out = match_illumination(bg, img, valid, 16)
-        np.testing.assert_array_equal(out, img)
-    assert match_illumination(bg, bg + 5, valid, 0) is bg  # cell 0 disables the matching
+        np.testing.assert_array_equal(match_illumination(bg, img, valid, 16), img)
+    assert match_illumination(mid, mid + 5, valid, 0) is mid  # cell 0 disables the matching
 
 
 def test_cells_with_almost_no_valid_pixels_get_no_offset() -> None:
@@ -86,8 +87,31 @@ def test_cells_with_almost_no_valid_pixels_get_no_offset() -> None:
 
 def test_errors_name_the_argument() -> None:
     model = BackgroundModel(BackgroundConfig(n_frames=2))
-    with pytest.raises(ValueError, match="image"):
+    with pytest.raises(ValueError, match="^image "):
         model.update(np.zeros(SHAPE, np.float32), None)
     model.update(np.zeros(SHAPE, np.uint8), None)
-    with pytest.raises(ValueError, match="cur_from_prev"):
+    with pytest.raises(ValueError, match="^cur_from_prev "):
         model.update(np.zeros(SHAPE, np.uint8), np.zeros((3, 3)))
+
+
+def test_a_frame_narrower_than_one_cell_gets_one_constant_offset() -> None:
+    """40 px wide, cells of 64 px: one cell, so a light ramp of 0..20 levels becomes its mean, 10."""
+    bg = np.full((24, 40), 100, np.uint8)
+    img = (100 + np.round(np.linspace(0, 20, 40))[None, :] * np.ones((24, 1))).astype(np.uint8)
+    out = match_illumination(bg, img, np.ones(bg.shape, bool), 64)
+    assert np.unique(out).tolist() == [100 + int(np.rint(img.mean() - 100))]
+
+
+def test_one_pixel_cells_follow_the_image() -> None:
+    bg = np.random.default_rng(4).integers(50, 150, (16, 24), dtype=np.uint8)
+    img = (bg.astype(int) + np.arange(24)[None, :]).astype(np.uint8)
+    np.testing.assert_array_equal(match_illumination(bg, img, np.ones(bg.shape, bool), 1), img)
+
+
+@pytest.mark.parametrize("n", [8, 9, 10])
+def test_uint8_median_of_longer_stacks(n: int) -> None:
+    from wamival.detect.background import median_uint8
+
+    stack = np.random.default_rng(n).integers(0, 256, (n, 9, 11), dtype=np.uint8)
+    want = np.floor(np.median(stack.astype(np.float64), axis=0)).astype(np.uint8)
+    np.testing.assert_array_equal(median_uint8(stack), want)
