@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from wamival.io import atomic_path
+from wamival.io import atomic_path, read_csv_table
 from wamival.scene.homographies import Homographies, read_homographies_csv, write_homographies_csv
 from wamival.types import Detection, FrameDetections
 
@@ -110,15 +110,9 @@ def read_detections_csv(path: str | os.PathLike[str]) -> list[FrameDetections]:
         disagrees with ``<stem>_frames.csv``, or a bad homography.
     """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"detections file {path} does not exist; write it with `wamival detect`")
     by_frame: dict[int, list[Detection]] = {}
-    with path.open(newline="", encoding="utf-8") as fh:
-        reader = csv.DictReader(fh)
-        missing = [c for c in COLUMNS if c not in (reader.fieldnames or [])]
-        if missing:
-            raise ValueError(f"{path}: missing column(s) {', '.join(missing)}; expected {','.join(COLUMNS)}")
-        for lineno, row in enumerate(reader, start=2):
+    with read_csv_table(path, COLUMNS, what="detections file", fix="write it with `wamival detect`") as rows:
+        for lineno, row in rows:
             frame, detection = _parse_row(row, path, lineno)
             by_frame.setdefault(frame, []).append(detection)
 
@@ -190,15 +184,9 @@ def _parse_row(row: dict[str, str | None], path: Path, lineno: int) -> tuple[int
 
 
 def _read_frames(path: Path) -> dict[int, tuple[int, tuple[str, ...]]]:
-    with path.open(newline="", encoding="utf-8") as fh:
-        reader = csv.DictReader(fh)
-        missing = [c for c in FRAME_COLUMNS if c not in (reader.fieldnames or [])]
-        if missing:
-            raise ValueError(
-                f"{path}: missing column(s) {', '.join(missing)}; expected {','.join(FRAME_COLUMNS)}"
-            )
-        listed: dict[int, tuple[int, tuple[str, ...]]] = {}
-        for lineno, row in enumerate(reader, start=2):
+    listed: dict[int, tuple[int, tuple[str, ...]]] = {}
+    with read_csv_table(path, FRAME_COLUMNS, what="frame list") as rows:
+        for lineno, row in rows:
             try:
                 frame, count = int(row["frame"] or ""), int(row["n_detections"] or "")
             except (TypeError, ValueError):

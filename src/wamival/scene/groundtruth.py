@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from wamival.io import atomic_path
+from wamival.io import atomic_path, read_csv_table
 from wamival.types import GroundTruth
 
 COLUMNS = ("frame", "id", "x", "y", "vx", "vy", "moving", "length", "width")
@@ -41,17 +41,10 @@ def read_ground_truth_csv(
     With ``n_frames`` given, a row for a frame outside 1..n_frames is an error naming the line.
     """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"ground-truth file {path} does not exist")
-    with path.open(newline="", encoding="utf-8") as fh:
-        reader = csv.DictReader(fh)
-        missing = [c for c in COLUMNS if c not in (reader.fieldnames or [])]
-        if missing:
-            raise ValueError(f"{path}: missing column(s) {', '.join(missing)}; expected {','.join(COLUMNS)}")
-        rows: dict[int, list[tuple[float, ...]]] = {}
-        seen: dict[tuple[int, int], int] = {}
-        for row in reader:
-            lineno = reader.line_num  # the file's line, blank lines included
+    rows: dict[int, list[tuple[float, ...]]] = {}
+    seen: dict[tuple[int, int], int] = {}
+    with read_csv_table(path, COLUMNS, what="ground-truth file") as table:
+        for lineno, row in table:
             try:
                 frame = int(row["frame"])
                 values = (int(row["id"]), *(float(row[c]) for c in COLUMNS[2:]))

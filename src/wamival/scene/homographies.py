@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from wamival.geometry import check_homography
-from wamival.io import atomic_path
+from wamival.io import atomic_path, read_csv_table
 
 COLUMNS = ("from_frame", "to_frame", "h11", "h12", "h13", "h21", "h22", "h23", "h31", "h32", "h33")
 
@@ -71,15 +71,9 @@ def _validated(
 def read_homographies_csv(path: str | os.PathLike[str]) -> Homographies:
     """Read a homography CSV; ``ValueError`` naming the file, the row and the fix on bad content."""
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"homography file {path} does not exist")
-    with path.open(newline="", encoding="utf-8") as fh:
-        reader = csv.DictReader(fh)
-        missing = [c for c in COLUMNS if c not in (reader.fieldnames or [])]
-        if missing:
-            raise ValueError(f"{path}: missing column(s) {', '.join(missing)}; expected {','.join(COLUMNS)}")
-        froms, tos, mats = [], [], []
-        for lineno, row in enumerate(reader, start=2):
+    froms, tos, mats = [], [], []
+    with read_csv_table(path, COLUMNS, what="homography file") as rows:
+        for lineno, row in rows:
             try:
                 froms.append(int(row["from_frame"]))
                 tos.append(int(row["to_frame"]))
