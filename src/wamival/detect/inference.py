@@ -22,7 +22,7 @@ would pay that again.
 >>> import numpy as np
 >>> from wamival.detect.cnn import DetectionRefinementNet, LocationPredictionNet
 >>> from wamival.detect.cnn import normalise_windows
-from wamival.detect.models import DetectorModels
+>>> from wamival.detect.models import DetectorModels
 >>> models = DetectorModels(DetectionRefinementNet().eval(), LocationPredictionNet().eval(), {})
 >>> nets = InferenceNets(models, precision="fp32", device="cpu")
 >>> nets.dr_prob(np.zeros((2, 4, 21, 21), np.uint8)).shape
