@@ -192,6 +192,7 @@ class TrackConfig:
     confirm_window: int = 4
     delete_misses: int = 4
     hold_distance_px: float = 10.0
+    warmup_frames: int = 5
 
     def __post_init__(self) -> None:
         _require(self.tracker in ("paper", "multi"), "track.tracker", "must be paper or multi")
@@ -203,6 +204,8 @@ class TrackConfig:
                  "(N of M-of-N) must be >= track.confirm_hits")
         _require(self.delete_misses >= 1, "track.delete_misses", "must be >= 1 (consecutive missed frames)")
         _require(self.hold_distance_px > 0, "track.hold_distance_px", "must be > 0")
+        _require(self.warmup_frames >= 0, "track.warmup_frames",
+                 "must be >= 0 (frames the multi-target tracker runs before a campaign's start frame)")
         _require(self.sigma_q > 0, "track.sigma_q", "must be > 0")
         _require(self.sigma_r > 0, "track.sigma_r", "must be > 0")
         _require(self.gate > 0, "track.gate", "(g) must be > 0")

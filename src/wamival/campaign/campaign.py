@@ -138,6 +138,7 @@ class PreparedCampaign:
     start_points: dict[int, np.ndarray]
     models: Any
     store: ResultsStore
+    cache_dir: Path | None = None
 
 
 def models_digest(models: Any) -> str:
@@ -157,8 +158,25 @@ def campaign_run_config(config: Config, campaign: CampaignConfig) -> Config:
     return dataclasses.replace(config, track=dataclasses.replace(config.track, max_steps=campaign.steps))
 
 
+def tracker_runs(campaign: CampaignConfig, *, config: Config, out: str | Path
+                 ) -> list[tuple[CampaignConfig, Config, Path]]:
+    """One (campaign, configuration, output directory) per tracker of ``campaign.trackers``.
+
+    A single tracker writes into ``out`` itself; several write into ``out/<tracker>`` each, and share
+    one replay cache in ``out/cache`` (the clean detector run does not depend on the tracker).
+    """
+    out = Path(out)
+    several = len(campaign.trackers) > 1
+    return [
+        (dataclasses.replace(campaign, trackers=(tracker,)),
+         dataclasses.replace(config, track=dataclasses.replace(config.track, tracker=tracker)),
+         out / tracker if several else out)
+        for tracker in campaign.trackers
+    ]
+
+
 def prepare_campaign(campaign: CampaignConfig, *, config: Config, out: str | Path,
-                     resume: bool = False) -> PreparedCampaign:
+                     resume: bool = False, cache_dir: str | Path | None = None) -> PreparedCampaign:
     """Every check before work: scene, ground truth, grid, targets, models, the store (see module doc).
 
     Raises
@@ -191,7 +209,8 @@ def prepare_campaign(campaign: CampaignConfig, *, config: Config, out: str | Pat
     store_config = {"campaign": dataclasses.asdict(campaign), "config": run_config.to_dict(),
                     "models_sha256": models_digest(models)}
     store = open_store(out / STORE_FILENAME, store_config, resume=resume)
-    return PreparedCampaign(campaign, run_config, out, scene, targets, points, models, store)
+    return PreparedCampaign(campaign, run_config, out, scene, targets, points, models, store,
+                            None if cache_dir is None else Path(cache_dir))
 
 
 def cache_for(prepared: PreparedCampaign, *, show_progress: bool | None = None):  # -> ReplayCache
@@ -202,8 +221,9 @@ def cache_for(prepared: PreparedCampaign, *, show_progress: bool | None = None):
     detection = {k: cfg.to_dict()[k] for k in ("registration", "background", "candidates", "cnn", "refine")}
     key = cache_key(str(Path(c.scene).resolve()), prepared.scene.metadata(), models_digest(prepared.models),
                     detection,
-                    c.first_frame, c.steps, {str(t): p for t, p in prepared.start_points.items()})
-    directory = prepared.out / CACHE_DIRNAME
+                    c.first_frame, c.steps, {str(t): p for t, p in prepared.start_points.items()},
+                    {"warmup_frames": cfg.track.warmup_frames})
+    directory = prepared.cache_dir or prepared.out / CACHE_DIRNAME
     if directory.is_dir():
         try:
             cache = ReplayCache.load(directory, config=cfg)

@@ -20,6 +20,7 @@ Example::
     seed = 0                     # target sampling
     engine = "auto"              # the test generator's engine: auto (by norm) | gradient | lp | l0
     criterion = "nc"             # coverage measured on the perturbed windows: nc | ss | ds | sv | dv
+    trackers = ["paper"]         # systems under test: paper | multi; both run the same grid
 
 Keys not given take the ``[validate]`` section of the package configuration (the paper's values).
 Parsing is as strict as :mod:`wamival.config` (its machinery is reused): an unknown key, a wrong type or
@@ -90,6 +91,10 @@ class CampaignConfig:
         L_2, l0 for L_0), ``gradient``, ``lp`` (L_inf only) or ``l0`` (L_0 only).
     criterion : str
         The coverage criterion measured on the perturbed windows: ``nc`` or an MC/DC kind.
+    trackers : tuple of str
+        The systems under test, ``paper`` (the single-target tracker) and/or ``multi`` (the
+        multi-target tracker following the target's track): each runs the same grid over the same clean
+        detector run. With more than one, each tracker's store is in its own sub-directory of the output.
     """
 
     scene: str
@@ -109,6 +114,7 @@ class CampaignConfig:
     seed: int = 0
     engine: str = "auto"
     criterion: str = "nc"
+    trackers: tuple[str, ...] = ("paper",)
 
     def __post_init__(self) -> None:
         _require(bool(self.scene), "scene", "must name the scene directory")
@@ -142,6 +148,10 @@ class CampaignConfig:
             _require(not bad, "engine", f"= {self.engine} does not search under {', '.join(bad)} (it "
                      f"supports {', '.join(ENGINE_NORMS[self.engine])}); use engine = \"auto\" or drop "
                      "those norms")
+        _require(len(self.trackers) > 0 and _distinct(self.trackers), "trackers",
+                 f"must list paper and/or multi, each once, got {list(self.trackers)}")
+        bad = sorted(set(self.trackers) - set(TRACKERS))
+        _require(not bad, "trackers", f"must be among {', '.join(TRACKERS)}; unknown: {', '.join(bad)}")
         _require(self.criterion in COVERAGE_CRITERIA, "criterion",
                  f"must be one of {', '.join(COVERAGE_CRITERIA)}, got {self.criterion!r}")
 
@@ -209,6 +219,10 @@ class CampaignConfig:
             for t in targets for strategy in self.strategies for norm in self.norms for eps in self.epsilons
             for s in self.starts for k in self.lengths
         ]
+
+
+#: The systems under test a campaign can run (``track.tracker`` values).
+TRACKERS: tuple[str, ...] = ("paper", "multi")
 
 
 def _with_paths(config: CampaignConfig, base_dir: Path) -> CampaignConfig:

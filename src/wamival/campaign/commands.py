@@ -38,7 +38,13 @@ def default_workers() -> int:
 
 
 def run(args: argparse.Namespace, config: Config) -> int:
-    from wamival.campaign.campaign import describe, prepare_campaign, run_campaign
+    from wamival.campaign.campaign import (
+        CACHE_DIRNAME,
+        describe,
+        prepare_campaign,
+        run_campaign,
+        tracker_runs,
+    )
     from wamival.campaign.campaign_config import CampaignConfig
     from wamival.campaign.executors import make_executor
 
@@ -52,13 +58,19 @@ def run(args: argparse.Namespace, config: Config) -> int:
         raise ValueError("--retry-failed continues a campaign: add --resume")
     campaign = CampaignConfig.from_toml(args.campaign, defaults=config.validate)
     start = time.perf_counter()
-    prepared = prepare_campaign(campaign, config=config, out=args.out, resume=args.resume)
-    print(f"campaign: {describe(prepared)}")
-    result = run_campaign(prepared, executor=executor, retry_failed=args.retry_failed)
-    s = result.summary
-    print(f"campaign: {s.done} runs done ({s.failed} failed), {s.skipped} already in the store, of "
-          f"{result.total}; clean run {result.cache_s:.1f} s, runs {result.runs_s:.1f} s, total "
-          f"{time.perf_counter() - start:.1f} s")
-    print(f"campaign: results in {Path(result.store_path).resolve()}; "
-          f"write the report with `wamival report {args.out}`")
+    runs = tracker_runs(campaign, config=config, out=args.out)
+    shared = Path(args.out) / CACHE_DIRNAME if len(runs) > 1 else None
+    # every check (and every store's --resume check) before any work
+    prepared = [prepare_campaign(c, config=cfg, out=out, resume=args.resume, cache_dir=shared)
+                for c, cfg, out in runs]
+    for p in prepared:
+        tracker = p.config.track.tracker
+        print(f"campaign ({tracker} tracker): {describe(p)}")
+        result = run_campaign(p, executor=executor, retry_failed=args.retry_failed)
+        s = result.summary
+        print(f"campaign ({tracker} tracker): {s.done} runs done ({s.failed} failed), {s.skipped} already in "
+              f"the store, of {result.total}; clean run {result.cache_s:.1f} s, runs {result.runs_s:.1f} s")
+        print(f"campaign ({tracker} tracker): results in {Path(result.store_path).resolve()}")
+    print(f"campaign: total {time.perf_counter() - start:.1f} s; write the report with "
+          f"`wamival report {args.out}`")
     return 0

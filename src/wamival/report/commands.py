@@ -64,15 +64,17 @@ def frame_source(config: Any, records: list) -> Any:
 
 
 def run(args: argparse.Namespace, config: Config) -> int:
+    from wamival.campaign.campaign_config import TRACKERS
     from wamival.campaign.store import STORE_FILENAME, load_store
     from wamival.report.html import write_report
     from wamival.validate.analysis import Q2_TOLERANCE, analyse
 
     target = Path(args.dir)
     store_path = target if target.is_file() else target / STORE_FILENAME
-    if not store_path.exists():
+    per_tracker = {t: target / t / STORE_FILENAME for t in TRACKERS if (target / t / STORE_FILENAME).exists()}
+    if not store_path.exists() and not per_tracker:
         raise FileNotFoundError(f"no results store at {store_path}; give the --out directory of a campaign")
-    out = Path(args.out) if args.out else store_path.parent / "report"
+    out = Path(args.out) if args.out else (store_path.parent if store_path.exists() else target) / "report"
     confidence = config.validate.confidence if args.confidence is None else args.confidence
     if not 0 < confidence < 1:
         raise ValueError(f"--confidence must be in (0, 1), got {confidence}")
@@ -80,21 +82,30 @@ def run(args: argparse.Namespace, config: Config) -> int:
     tolerance = Q2_TOLERANCE if args.q2_tolerance is None else args.q2_tolerance
     if not tolerance >= 0 or tolerance == float("inf"):
         raise ValueError(f"--q2-tolerance must be a finite number >= 0 (px), got {tolerance}")
-    with load_store(store_path) as store:
-        records = store.records()
-        campaign_config = store.config
-    if not records:
-        raise ValueError(f"the store {store_path} has no runs yet; run (or resume) the campaign first")
-    analysis = analyse(records, confidence=confidence, method=method, q2_tolerance=tolerance)
-    index = write_report(
-        records,
-        out,
-        analysis=analysis,
-        config=campaign_config,
-        frames=frame_source(campaign_config, records),
-        tests=config.validate.report_tests,
-        confidence=confidence,
-        method=method,
-    )
+    stores = {"": store_path} if store_path.exists() else per_tracker
+    written = {}
+    for tracker, path in stores.items():
+        with load_store(path) as store:
+            records = store.records()
+            campaign_config = store.config
+        if not records:
+            raise ValueError(f"the store {path} has no runs yet; run (or resume) the campaign first")
+        analysis = analyse(records, confidence=confidence, method=method, q2_tolerance=tolerance)
+        index = write_report(
+            records,
+            out / tracker if tracker else out,
+            analysis=analysis,
+            config=campaign_config,
+            frames=frame_source(campaign_config, records),
+            tests=config.validate.report_tests,
+            confidence=confidence,
+            method=method,
+            title="wamival reliability report" + (f" ({tracker} tracker)" if tracker else ""),
+        )
+        written[tracker] = (records, analysis)
+    if "" not in written:
+        from wamival.report.compare import write_comparison
+
+        index = write_comparison(written, out)
     print(f"report: {index.resolve()}")
     return 0

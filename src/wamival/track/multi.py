@@ -370,6 +370,26 @@ class MultiTrackResult:
 
     frames: tuple[FrameTracks, ...]
     detections: tuple[FrameDetections, ...]
+    states: tuple[_State, ...] | None = None
+
+    def birth(self, track_id: int) -> tuple[int, str]:
+        """The frame a track was born on and the key of the detection it was born from."""
+        for ft in self.frames:
+            where = np.flatnonzero((ft.ids == track_id) & ft.born)
+            if where.size:
+                index = int(ft.detection_index[where[0]])
+                return ft.frame, self.detections[ft.frame - self.frames[0].frame].detections[index].key
+        span = f"{self.frames[0].frame}..{self.frames[-1].frame}"
+        raise ValueError(f"track {track_id} is not born in frames {span}")
+
+    def born_from(self, frame: int, key: str) -> int | None:
+        """The id of the track born on ``frame`` from the detection with ``key``; None when none was."""
+        ft = self.frame(frame)
+        dets = self.detections[frame - self.frames[0].frame].detections
+        for k in np.flatnonzero(ft.born):
+            if dets[int(ft.detection_index[k])].key == key:
+                return int(ft.ids[k])
+        return None
 
     def frame(self, number: int) -> FrameTracks:
         first = self.frames[0].frame
@@ -434,7 +454,7 @@ class MultiTrackResult:
 
 def run_multi_tracker(
     detections: Sequence[FrameDetections], *, config: TrackConfig | None = None,
-    first_frame: int | None = None, last_frame: int | None = None,
+    first_frame: int | None = None, last_frame: int | None = None, keep_states: bool = False,
 ) -> MultiTrackResult:
     """Run the multi-target tracker over consecutive frames of detections.
 
@@ -444,6 +464,9 @@ def run_multi_tracker(
         Consecutive frames, in order.
     first_frame, last_frame : int, optional
         Track only these frames (default: all given).
+    keep_states : bool
+        Keep the tracker's state after every frame, so that :func:`resume_multi_tracker` can rerun
+        from any frame.
 
     Raises
     ------
@@ -458,4 +481,42 @@ def run_multi_tracker(
             f"no detections in frames {first_frame or 'first'}..{last_frame or 'last'}; pick frames in range"
         )
     tracker = MultiTargetTracker(config)
-    return MultiTrackResult(tuple(tracker.step(fd) for fd in chosen), tuple(chosen))
+    frames, states = [], []
+    for fd in chosen:
+        frames.append(tracker.step(fd))
+        if keep_states:
+            states.append(tracker.snapshot())
+    return MultiTrackResult(tuple(frames), tuple(chosen), tuple(states) if keep_states else None)
+
+
+def resume_multi_tracker(
+    result: MultiTrackResult, detections: Sequence[FrameDetections], *, from_frame: int,
+    config: TrackConfig | None = None,
+) -> MultiTrackResult:
+    """Keep ``result``'s frames before ``from_frame`` and rerun the tracker from there on ``detections``.
+
+    Equal to :func:`run_multi_tracker` over the same frames with ``detections`` from ``from_frame`` on,
+    at the cost of those frames only. ``result`` must have been run with ``keep_states=True`` (and the
+    same ``config``); ``detections`` must cover ``from_frame`` .. the result's last frame.
+    """
+    if result.states is None:
+        raise ValueError("the multi-target result keeps no states; run it with keep_states=True")
+    first = result.frames[0].frame
+    last = result.frames[-1].frame
+    if not first <= from_frame <= last:
+        raise ValueError(f"cannot resume at frame {from_frame}: the result covers frames {first}..{last}")
+    by_frame = {fd.frame: fd for fd in detections}
+    missing = [f for f in range(from_frame, last + 1) if f not in by_frame]
+    if missing:
+        raise ValueError(f"no detections for frame {missing[0]}; give every frame {from_frame}..{last}")
+    tracker = MultiTargetTracker(config)
+    n_kept = from_frame - first
+    if n_kept:
+        tracker.restore(result.states[n_kept - 1])
+    frames, states = list(result.frames[:n_kept]), list(result.states[:n_kept])
+    chosen = list(result.detections[:n_kept])
+    for f in range(from_frame, last + 1):
+        frames.append(tracker.step(by_frame[f]))
+        states.append(tracker.snapshot())
+        chosen.append(by_frame[f])
+    return MultiTrackResult(tuple(frames), tuple(chosen), tuple(states))

@@ -35,7 +35,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -46,6 +46,7 @@ from wamival.detect.models import DetectorModels
 from wamival.detect.pipeline import Detector, replay_detections, run_dr, run_lp
 from wamival.io import atomic_directory, atomic_path, write_json_atomic
 from wamival.progress import progress
+from wamival.track.multi import MultiTrackResult, resume_multi_tracker, run_multi_tracker
 from wamival.track.tracker import resume_track, run_tracker
 from wamival.types import Candidates, Detection, Frame, FrameDetections, FrameRecord, LPPlacement, Track
 
@@ -155,6 +156,11 @@ class ReplayCache:
         Target id -> its clean track.
     key : str
         What the cache was built from (see :func:`cache_key`).
+    multi : MultiTrackResult or None
+        With ``track.tracker = "multi"``: the clean run of the multi-target tracker over every stored
+        frame (its state kept after each frame, so an attacked run reruns from the first attacked frame).
+    multi_ids : dict of int to int
+        Target id -> the id of its multi-target track (the one holding it on the start frame).
     """
 
     directory: Path
@@ -166,6 +172,8 @@ class ReplayCache:
     detections: dict[int, FrameDetections]
     tracks: dict[int, Track]
     key: str
+    multi: MultiTrackResult | None = None
+    multi_ids: dict[int, int] = field(default_factory=dict)
 
     @property
     def frames(self) -> range:
@@ -222,6 +230,11 @@ class ReplayCache:
             raise ValueError(f"{directory} is a replay cache of format {fmt}, this wamival reads "
                              f"{CACHE_FORMAT}; delete it and rerun")
         detections = {f: load_detections(_frame_file(directory, f)) for f in range(first, last + 1)}
+        if config.track.tracker == "multi":
+            multi, ids, tracks = clean_multi(detections, points, start_frame=start_frame, steps=steps,
+                                             config=config)
+            return cls(directory, first, last, start_frame, steps, points, detections, tracks, key, multi,
+                       ids)
         tracks = clean_tracks(detections, points, start_frame=start_frame, config=config)
         return cls(directory, first, last, start_frame, steps, points, detections, tracks, key)
 
@@ -233,6 +246,58 @@ def clean_tracks(detections: Mapping[int, FrameDetections], start_points: Mappin
     return {int(t): run_tracker(seq, start_xy=xy, start_frame=start_frame, config=config.track,
                                 target_id=int(t))
             for t, xy in start_points.items()}
+
+
+def clean_multi(detections: Mapping[int, FrameDetections], start_points: Mapping[int, np.ndarray], *,
+                start_frame: int, steps: int, config: Config
+                ) -> tuple[MultiTrackResult, dict[int, int], dict[int, Track]]:
+    """The multi-target tracker's clean run over every frame of ``detections``, and for each target
+    the id and the steps (from ``start_frame``) of the track that holds it on the start frame.
+
+    Raises
+    ------
+    ValueError
+        When no track lies within ``track.hold_distance_px`` of a target's start point.
+    """
+    result = run_multi_tracker([detections[f] for f in sorted(detections)], config=config.track,
+                               keep_states=True)
+    ids, tracks = {}, {}
+    for t, xy in start_points.items():
+        holder = result.holder(xy, start_frame, max_distance=config.track.hold_distance_px)
+        if holder is None:
+            raise ValueError(
+                f"target {t}: no multi-target track within {config.track.hold_distance_px:g} px of its start "
+                f"point on frame {start_frame} (its detections were missed); choose other targets or raise "
+                "track.warmup_frames / track.hold_distance_px"
+            )
+        ids[int(t)] = holder
+        tracks[int(t)] = result.track(holder, from_frame=start_frame, max_steps=steps, target_id=int(t))
+    return result, ids, tracks
+
+
+def resume_target(cache: ReplayCache, target: int, detections: Mapping[int, FrameDetections], *,
+                  from_frame: int, config: Config) -> tuple[Track, MultiTrackResult | None]:
+    """The target's track when the detections from ``from_frame`` on are ``detections`` (the clean ones
+    before it): the paper tracker resumed, or the multi-target tracker rerun from that frame and the
+    target's track followed by its identity (the track born from the same detection on the same frame).
+
+    Returns the track and, for the multi-target tracker, the whole attacked run (None for the paper's).
+    """
+    seq = [detections[f] for f in sorted(detections)]
+    clean = cache.track(target)
+    if cache.multi is None:
+        return resume_track(clean, seq, from_frame=from_frame, config=config.track), None
+    attacked = resume_multi_tracker(cache.multi, seq, from_frame=from_frame, config=config.track)
+    tid = cache.multi_ids[target]
+    born, key = cache.multi.birth(tid)
+    same = attacked.born_from(born, key) if born >= from_frame else tid
+    if same is None:
+        same = attacked.holder(cache.start_points[target], cache.start_frame,
+                               max_distance=config.track.hold_distance_px)
+    if same is None:
+        return Track((), cache.start_frame, cache.start_points[target], target), attacked
+    track = attacked.track(same, from_frame=cache.start_frame, max_steps=cache.steps, target_id=target)
+    return track, attacked
 
 
 def cache_key(*parts: Any) -> str:
@@ -282,6 +347,8 @@ def build_cache(
     """
     directory = Path(directory)
     last = start_frame + steps - 1
+    # the multi-target tracker's warm-up frames before the start (the paper's tracker ignores them)
+    first = max(1, start_frame - config.track.warmup_frames)
     detector = Detector(config, models)
     with atomic_directory(directory, overwrite=overwrite) as tmp:
         (tmp / "frames").mkdir()
@@ -289,14 +356,14 @@ def build_cache(
             if frame.index > last:
                 break
             record = detector.step(frame.image, frame.index)
-            if record.frame >= start_frame:
+            if record.frame >= first:
                 save_record(record, _frame_file(tmp, record.frame))
-        missing = [f for f in range(start_frame, last + 1) if not _frame_file(tmp, f).is_file()]
+        missing = [f for f in range(first, last + 1) if not _frame_file(tmp, f).is_file()]
         if missing:
             raise ValueError(f"the scene ends before frame {missing[0]}; tracks of {steps} steps from "
                              f"frame {start_frame} need frames up to {last}")
         write_json_atomic(tmp / META_FILE, {
-            "format": CACHE_FORMAT, "first_frame": start_frame, "last_frame": last,
+            "format": CACHE_FORMAT, "first_frame": first, "last_frame": last,
             "start_frame": start_frame, "steps": steps, "key": key,
             "targets": {str(int(t)): [float(v) for v in np.asarray(xy).reshape(2)]
                         for t, xy in start_points.items()},
@@ -390,11 +457,16 @@ def replay(cache: ReplayCache, perturbed: Perturbation, *, models: DetectorModel
     Track
         Equal (bit for bit) to the clean track when ``perturbed`` is empty.
     """
-    clean = cache.track(target)
+    return replay_run(cache, perturbed, models=models, config=config, target=target, s=s)[0]
+
+
+def replay_run(cache: ReplayCache, perturbed: Perturbation, *, models: DetectorModels, config: Config,
+               target: int, s: int) -> tuple[Track, MultiTrackResult | None]:
+    """:func:`replay`, and with the multi-target tracker its whole attacked run (None for the paper's)."""
     from_frame = cache.frame_of_step(s)
     early = [f for f in perturbed if int(f) < from_frame]
     if early:
         raise ValueError(f"perturbation of frame {min(early)} lies before step {s} (frame {from_frame}); "
                          "start the replay at the first attacked step")
     dets = attacked_detections(cache, perturbed, models=models, config=config)
-    return resume_track(clean, [dets[f] for f in sorted(dets)], from_frame=from_frame, config=config.track)
+    return resume_target(cache, target, dets, from_frame=from_frame, config=config)

@@ -24,10 +24,10 @@ from typing import Any
 
 import numpy as np
 
-from wamival.track.tracker import resume_track
+from wamival.track.multi import MultiTrackResult
 from wamival.validate.adversary import Adversary, Strategy, perturbation_norms
 from wamival.validate.records import RunKey, RunRecord
-from wamival.validate.replay import ReplayCache, replay, replay_frame
+from wamival.validate.replay import ReplayCache, replay_frame, replay_run, resume_target
 
 
 def run_test(
@@ -89,7 +89,7 @@ def run_test(
     dets = dict(cache.detections)
     for step_no in range(s, s + k):
         frame = cache.frame_of_step(step_no)
-        current = resume_track(clean, [dets[f] for f in sorted(dets)], from_frame=first, config=config.track)
+        current, _ = resume_target(cache, target, dets, from_frame=first, config=config)
         at = [st for st in current.steps if st.frame == frame]
         info: dict[str, Any] = {"step": step_no, "frame": frame, "attacks": []}
         frames_info.append(info)
@@ -117,7 +117,9 @@ def run_test(
             info["attacks"].append(entry)
         if frame in perturbed:
             dets[frame] = replay_frame(record, perturbed[frame], models=models, config=config)
-    attacked = replay(cache, perturbed, models=models, config=config, target=target, s=s)
+    attacked, attacked_run = replay_run(cache, perturbed, models=models, config=config, target=target, s=s)
+    multi = {} if attacked_run is None else {
+        "multi": multi_damage(cache, attacked_run, target, from_frame=first, same_location_px=same)}
     covered = total = 0
     per_layer: dict[str, float] = {}
     for net, (cl, pe) in pairs.items():
@@ -136,5 +138,57 @@ def run_test(
         l0=norms["l0"] if n_perturbed else None, n_perturbed=n_perturbed,
         coverage=covered / total if total else None, wall_s=time.perf_counter() - t0,
         extra={"start_frame": cache.start_frame, "frames": frames_info, "coverage_by_net": per_layer,
-               "criterion": adv.criterion, "engine": adv.engine_name},
+               "criterion": adv.criterion, "engine": adv.engine_name, **multi},
     )
+
+
+def multi_damage(cache: ReplayCache, attacked: MultiTrackResult, target: int, *, from_frame: int,
+                 same_location_px: float) -> dict[str, Any]:
+    """What an attack did to the multi-target tracker beyond the target's track distance.
+
+    - ``target_switches``: how often the identity on the target's clean path changes from
+      ``from_frame`` on. On every frame, the attacked run's track nearest the clean target track's
+      position (within ``same_location_px``) holds the target; each change of that track's id (from the
+      clean id, frames where no track is near not counted) is one switch.
+    - ``other_tracks``: the other confirmed tracks of the clean run alive on the frame before the attack;
+      ``other_damaged``: how many of them, on some frame from ``from_frame`` on where the clean one lives,
+      are missing in the attacked run or farther than ``same_location_px`` from their clean position;
+      ``other_max_px``: the largest such distance where both live (0 when none).
+    """
+    clean = cache.multi
+    assert clean is not None
+    tid = cache.multi_ids[target]
+    clean_track = cache.track(target)
+    holders: list[int] = []
+    for step in clean_track.steps:
+        if step.frame < from_frame:
+            continue
+        ft = attacked.frame(step.frame)
+        if not len(ft):
+            continue
+        d = np.hypot(*(ft.mean[:, :2] - step.mean[:2]).T)
+        near = int(np.argmin(d))
+        if d[near] <= same_location_px:
+            holders.append(int(ft.ids[near]))
+    switches = int(sum(a != b for a, b in zip([tid, *holders[:-1]], holders, strict=True)))
+    before = clean.frame(from_frame - 1) if from_frame > clean.frames[0].frame else None
+    others = [] if before is None else [int(i) for i, c, gone in zip(before.ids, before.confirmed,
+                                                                      before.deleted, strict=True)
+                                        if c and not gone and i != tid]
+    damaged, worst = set(), 0.0
+    for f in range(from_frame, clean.frames[-1].frame + 1):
+        a, b = clean.frame(f), attacked.frame(f)
+        for i in others:
+            ka = np.flatnonzero(a.ids == i)
+            if not ka.size:
+                continue
+            kb = np.flatnonzero(b.ids == i)
+            if not kb.size:
+                damaged.add(i)
+                continue
+            dist = float(np.hypot(*(a.mean[ka[0], :2] - b.mean[kb[0], :2])))
+            worst = max(worst, dist)
+            if dist > same_location_px:
+                damaged.add(i)
+    return {"track_id": tid, "target_switches": switches, "other_tracks": len(others),
+            "other_damaged": len(damaged), "other_max_px": worst}
