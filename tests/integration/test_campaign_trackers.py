@@ -1,4 +1,4 @@
-"""`trackers = ["paper", "multi"]`: one campaign grid on both systems under test, and the report side by side."""
+"""`trackers = ["paper", "multi"]`: one campaign grid on both trackers, and the report side by side."""
 
 from __future__ import annotations
 
