@@ -154,3 +154,52 @@ def test_frames_out_of_order_are_an_error():
     frames = _frames([[(1.0, 1.0)], [(2.0, 2.0)], [(3.0, 3.0)]])
     with pytest.raises(ValueError, match="frames out of order: frame 3 after frame 1"):
         run_multi_tracker([frames[0], frames[2], frames[1]])
+
+
+def _lanes(n_frames: int, drop: dict[int, set[int]] | None = None) -> list[FrameDetections]:
+    """Three vehicles in parallel lanes 40 px apart at 8 px/frame; ``drop[frame]`` removes vehicles."""
+    drop = drop or {}
+    out = []
+    for f in range(1, n_frames + 1):
+        xy = [(100.0 + 8 * f, 100.0 + 40 * v) for v in range(3) if v not in drop.get(f, set())]
+        out.append(FrameDetections(f, tuple(Detection(x, y, 1.0, "direct", j) for j, (x, y) in enumerate(xy)),
+                                   np.eye(3) if f > 1 else None))
+    return out
+
+
+def test_resume_equals_a_full_run_on_the_changed_detections():
+    from wamival.track.multi import resume_multi_tracker
+
+    cfg = TrackConfig(tracker="multi")
+    clean = run_multi_tracker(_lanes(15), config=cfg, keep_states=True)
+    changed = _lanes(15, {f: {1} for f in range(8, 11)})
+    resumed = resume_multi_tracker(clean, changed, from_frame=8, config=cfg)
+    full = run_multi_tracker(changed, config=cfg)
+    for a, b in zip(resumed.frames, full.frames, strict=True):
+        np.testing.assert_array_equal(a.ids, b.ids)
+        np.testing.assert_array_equal(a.mean, b.mean)
+        np.testing.assert_array_equal(a.confirmed, b.confirmed)
+    assert clean.birth(2) == (1, clean.detections[0].detections[1].key)
+    assert clean.born_from(1, clean.detections[0].detections[1].key) == 2
+
+
+def test_multi_damage_counts_switches_and_other_tracks():
+    from types import SimpleNamespace
+
+    from wamival.validate.test import multi_damage
+
+    cfg = TrackConfig(tracker="multi")
+    clean = run_multi_tracker(_lanes(16), config=cfg, keep_states=True)
+    target_id = clean.holder(np.array([108.0, 100.0]), 1, max_distance=10)
+    cache = SimpleNamespace(multi=clean, multi_ids={7: target_id},
+                            track=lambda t: clean.track(target_id, from_frame=1))
+    same = multi_damage(cache, clean, 7, from_frame=6, same_location_px=10.0)
+    assert same == {"track_id": target_id, "target_switches": 0, "other_tracks": 2, "other_damaged": 0,
+                    "other_max_px": 0.0}
+    # vehicle 2 vanishes from frame 6 on: its track is deleted after delete_misses frames, the others kept
+    from wamival.track.multi import resume_multi_tracker
+
+    attacked = resume_multi_tracker(clean, _lanes(16, {f: {2} for f in range(6, 17)}), from_frame=6,
+                                    config=cfg)
+    hit = multi_damage(cache, attacked, 7, from_frame=6, same_location_px=10.0)
+    assert hit["target_switches"] == 0 and hit["other_damaged"] == 1 and hit["other_tracks"] == 2
