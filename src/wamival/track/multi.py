@@ -7,7 +7,7 @@ The filter, the camera-motion carry, the gate and the Joseph-form update are the
    ``cur_from_prev`` (identity when the frame has none) and predicted one frame (F, Q).
 2. **Global nearest neighbour, confirmed tracks first.** The cost of pairing track i with detection j
    is the Mahalanobis distance ``d_ij`` under the innovation covariance ``S_i = H P_i H^T + R``; a pair
-   is allowed when ``d_ij <= track.multi_gate``, and leaving a track unassigned costs the gate. The
+   is allowed when ``d_ij < track.multi_gate``, and leaving a track unassigned costs the gate. The
    assignment minimising the total cost is found exactly, as one sparse minimum-weight matching over the
    gated pairs only (:func:`assign`), so that a neighbour is claimed by its own track.
    Candidates come from a k-d tree over the detections, queried with the radius
@@ -29,9 +29,11 @@ The filter, the camera-motion carry, the gate and the Joseph-form update are the
 The order (confirmed tracks, then tentative ones, then births; deletion of confirmed tracks before the
 new confirmations) is the one of Stone Soup's ``MultiTargetTracker`` with a ``MultiMeasurementInitiator``;
 tests/unit/track/test_multi_stonesoup.py builds that tracker from Stone Soup components and checks the
-same tracks to 1e-6 px. Differences, by construction of measure zero: a detection exactly at the gate
-is allowed here (``<=``, as in the paper tracker) and not in Stone Soup (``<``); exact ties between two
-assignments of equal total cost may be broken differently.
+same tracks to 1e-6 px. The gate is strict, as Stone Soup's ``DistanceHypothesiser`` (a pair at exactly
+the gate would cost what leaving the track unassigned costs; the paper's single-target gate is inclusive,
+``d <= g``). The one difference left: between assignments of exactly equal total cost (a tie, of measure
+zero with real-valued detections) the two may choose differently; both are optimal
+(tests/unit/track/test_multi.py::test_an_exact_tie_gets_an_optimal_assignment).
 
 Track ids are 1, 2, ... in order of birth (within a frame, in detection order). The tracker is a class
 because its state lives across frames; :meth:`MultiTargetTracker.snapshot` and ``restore`` let a
@@ -139,7 +141,7 @@ def gate_pairs(
         Positions (x = column, y = row) in pixels.
     R : ndarray of shape (2, 2)
     gate : float
-        Keep the pairs with ``d <= gate``.
+        Keep the pairs with ``d < gate`` (strict, as Stone Soup's ``DistanceHypothesiser``).
     tree : cKDTree, optional
         A k-d tree over ``detections_xy`` (built when not given).
 
@@ -175,7 +177,7 @@ def gate_pairs(
     y = detections_xy[cols] - pred_mean[rows, :2]
     s_inv = inverse_2x2(s)[rows]
     d = np.sqrt(np.einsum("pi,pij,pj->p", y, s_inv, y))
-    keep = d <= gate
+    keep = d < gate
     return rows[keep], cols[keep], d[keep]
 
 

@@ -69,7 +69,7 @@ def test_gate_pairs_are_every_pair_within_the_gate():
     h, r = measurement_model(5.0)
     rows, cols, d = gate_pairs(means, covs, xy, R=r, gate=2.0)
     brute = {(i, j): mahalanobis(means[i], covs[i], xy[j], H=h, R=r) for i in range(40) for j in range(60)}
-    expected = sorted(k for k, v in brute.items() if v <= 2.0)
+    expected = sorted(k for k, v in brute.items() if v < 2.0)
     assert list(zip(rows.tolist(), cols.tolist(), strict=True)) == expected
     np.testing.assert_allclose(d, [brute[k] for k in expected], rtol=1e-10)
 
@@ -100,6 +100,14 @@ def test_assignment_has_the_least_total_cost(seed):
     assert len(used) == len(set(used.tolist()))
     total = sum(gate if c < 0 else cost[i, c] for i, c in enumerate(got))
     assert total == pytest.approx(_brute_force(cost, gate), abs=1e-12)
+
+
+def test_an_exact_tie_gets_an_optimal_assignment():
+    """Two tracks, two detections, both pairings of total cost 2.0: the one documented difference from
+    Stone Soup (it may take the other pairing); either is optimal and uses both detections."""
+    rows, cols = np.array([0, 0, 1, 1]), np.array([0, 1, 0, 1])
+    got = assign(rows, cols, np.ones(4), n_tracks=2, n_detections=2, gate=2.0)
+    assert sorted(got.tolist()) == [0, 1]
 
 
 def test_a_neighbour_is_claimed_by_its_own_track():
