@@ -14,12 +14,12 @@ It also times the wrapper alone: ``ModelWrapper.activations`` (the traced graph 
 against the same values read with forward hooks on N_dr's modules (what the chain-only wrapper did).
 
     .venv/bin/python bench/dnntest_graph.py [--iterations 10] [--inputs 20] [--repeats 5] [--resnet18]
+    .venv/bin/python bench/dnntest_graph.py --profile 6      # where an LP search spends its time
 """
 
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -31,6 +31,9 @@ from wamival.dnntest.coverage import make_criterion
 from wamival.dnntest.driver import generate_tests
 from wamival.dnntest.engines import GradientEngine, LPEngine
 from wamival.dnntest.model import ModelWrapper
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _timing import Timing, ratio  # noqa: E402  (the benches' median-of-repeats timing)
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "unit" / "dnntest"))
 from _toy_task import blob_task, train_classifier  # noqa: E402  (the tests' synthetic task)
@@ -52,10 +55,6 @@ def _run(wrapper: ModelWrapper, inputs: np.ndarray, crit: str, gran: str, engine
     return (suite.seconds / n if n else float("inf")), suite.seconds / max(suite.iterations, 1), n
 
 
-def _median_spread(values: list[float]) -> str:
-    return f"{statistics.median(values):.3f} ({min(values):.3f}-{max(values):.3f})"
-
-
 def _hooks_forward(net: torch.nn.Module, x: torch.Tensor,
                    modules: list[torch.nn.Module]) -> list[torch.Tensor]:
     seen: list[torch.Tensor] = []
@@ -69,6 +68,39 @@ def _hooks_forward(net: torch.nn.Module, x: torch.Tensor,
     return seen
 
 
+def _profile(n: int, seed: int) -> None:
+    """Where an LP search spends its time: n uncovered nc conditions (drawn with ``seed``) from one seed
+    window, on N_dr and on the residual CNN with seeded weights."""
+    import cProfile
+    import pstats
+
+    from graph_nets import residual_cnn
+
+    from wamival.detect.models import load_default_models
+
+    x, _ = blob_task(4, seed=100)
+    for name, net in (("N_dr", load_default_models().dr), ("residual CNN", residual_cnn())):
+        wrapper = ModelWrapper(net, input_shape=(4, 21, 21))
+        nc = make_criterion("nc", wrapper)
+        done = nc.covered_by(wrapper.activations(torch.from_numpy(x[:1])))
+        todo = [c for c in nc.conditions() if c.id not in done]
+        picks = np.random.default_rng(seed).choice(len(todo), n, replace=False)
+        engine = LPEngine(time_limit=1.0)
+        prof = cProfile.Profile()
+        prof.enable()
+        found = sum(engine.search(wrapper, nc, todo[i], x[0], norm="linf", epsilon=0.1).candidate is not None
+                    for i in picks)
+        prof.disable()
+        stats = pstats.Stats(prof).stats
+        total = sum(v[2] for v in stats.values())
+        backward = "<built-in method torch._ops.aten.convolution_backward>"
+        conv_t = [v for k, v in stats.items() if k[2] == backward]
+        calls, secs = (conv_t[0][1], conv_t[0][2]) if conv_t else (0, 0.0)
+        print(f"{name}: {n} searches, {found} found, {total:.2f} s in all; LP solves "
+              f"{sum(engine.solve_times):.2f} s ({len(engine.solve_times)} solves, largest LP "
+              f"{max(engine.lp_rows, default=0)} rows); transposed convolutions {secs:.2f} s ({calls} calls)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--iterations", type=int, default=10)
@@ -77,7 +109,12 @@ def main() -> None:
     ap.add_argument("--epsilon", type=float, default=0.1)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--resnet18", action="store_true", help="also run the gradient engine on ResNet-18")
+    ap.add_argument("--profile", type=int, default=0, metavar="N",
+                    help="only profile N LP nc searches on each network (seeded weights) and stop")
     args = ap.parse_args()
+    if args.profile:
+        _profile(args.profile, args.seed)
+        return
     from wamival.detect.models import load_default_models
 
     ndr = load_default_models().dr.eval()
@@ -107,24 +144,22 @@ def main() -> None:
                     _hooks_forward(ndr, batch, value_modules)
             if rep:
                 times[key].append((time.perf_counter() - t0) / 20)
-    ratio = [a / b for a, b in zip(times["traced"], times["hooks"], strict=True)]
-    print(f"N_dr activations of {args.inputs} windows: traced graph {_median_spread(times['traced'])} s, "
-          f"forward hooks {_median_spread(times['hooks'])} s, ratio {_median_spread(ratio)}")
+    traced, hooks = Timing(tuple(times["traced"])), Timing(tuple(times["hooks"]))
+    print(f"N_dr activations of {args.inputs} windows: traced graph {traced.format(digits=4)}, forward hooks "
+          f"{hooks.format(digits=4)}, traced / hooks {ratio(traced, hooks)}")
 
-    print(f"{'crit':12} {'engine':8} {'network':22} {'tests':>5} {'s / test':>22} {'s / iteration':>22}")
+    print(f"{'crit':12} {'engine':8} {'network':22} {'tests':>5} {'s / test':>30} {'s / iteration':>30}")
     for crit, gran in (("nc", "neuron"), ("ss", "feature")):
         for engine in ("gradient", "lp"):
-            per_test: dict[str, list[float]] = {}
+            per_test: dict[str, Timing] = {}
             for name, wrapper in nets.items():
                 _run(wrapper, inputs, crit, gran, engine, args)  # warm-up
                 runs = [_run(wrapper, inputs, crit, gran, engine, args) for _ in range(args.repeats)]
-                per_test[name] = [r[0] for r in runs]
+                per_test[name] = Timing(tuple(r[0] for r in runs))
                 print(f"{crit + ' ' + gran:12} {engine:8} {name:22} {runs[0][2]:5d} "
-                      f"{_median_spread(per_test[name]):>22} {_median_spread([r[1] for r in runs]):>22}")
-            a, b = per_test["residual CNN (graph)"], per_test["N_dr (chain)"]
-            mid = statistics.median(a) / statistics.median(b)
-            print(f"{'':21} residual / N_dr seconds per test: {mid:.2f} "
-                  f"(spread {min(a) / max(b):.2f}-{max(a) / min(b):.2f})")
+                      f"{per_test[name].format():>30} {Timing(tuple(r[1] for r in runs)).format():>30}")
+            print(f"{'':21} residual / N_dr seconds per test: "
+                  f"{ratio(per_test['residual CNN (graph)'], per_test['N_dr (chain)'])}")
 
     if args.resnet18:
         net = resnet18()
