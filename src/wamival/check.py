@@ -11,6 +11,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+__all__ = ["check_array", "check_image"]
+
 
 def check_array(
     value: object,

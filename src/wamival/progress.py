@@ -10,6 +10,8 @@ from typing import TypeVar
 
 from tqdm import tqdm
 
+__all__ = ["progress", "progress_bar"]
+
 T = TypeVar("T")
 
 

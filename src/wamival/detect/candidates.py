@@ -14,6 +14,8 @@ from wamival.check import check_array, check_image
 from wamival.config import CandidatesConfig
 from wamival.types import Candidates
 
+__all__ = ["difference_mask", "find_candidates"]
+
 
 def difference_mask(image: np.ndarray, background: np.ndarray, valid: np.ndarray | None, *,
                     config: CandidatesConfig) -> np.ndarray:

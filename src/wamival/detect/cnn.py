@@ -13,6 +13,14 @@ import numpy as np
 import torch
 from torch import nn
 
+__all__ = [
+    "DetectionRefinementNet",
+    "heatmap",
+    "LocationPredictionNet",
+    "normalise_windows",
+    "vehicle_probability",
+]
+
 
 def _conv_block(c_in: int, c_out: int) -> list[nn.Module]:
     return [nn.Conv2d(c_in, c_out, kernel_size=3, padding=1), nn.BatchNorm2d(c_out), nn.ReLU()]

@@ -40,6 +40,17 @@ from torch import nn
 from wamival.detect.cnn import normalise_windows
 from wamival.detect.models import DetectorModels
 
+__all__ = [
+    "DEVICES",
+    "PRECISIONS",
+    "check_precision",
+    "cpu_has_bf16",
+    "fold_batch_norm",
+    "inference_nets",
+    "InferenceNets",
+    "resolve_device",
+]
+
 PRECISIONS: tuple[str, ...] = ("fp32", "bf16")
 DEVICES: tuple[str, ...] = ("auto", "cpu", "cuda")
 

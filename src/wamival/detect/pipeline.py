@@ -38,6 +38,17 @@ from wamival.types import (
     RegistrationResult,
 )
 
+__all__ = [
+    "detect_scene",
+    "Detector",
+    "FrontEnd",
+    "FrontEndResult",
+    "replay_detections",
+    "run_dr",
+    "run_lp",
+    "stage_points",
+]
+
 
 def _empty_record(frame: int, registration: RegistrationResult | None, channels: int, config: Config,
                   flags: tuple[str, ...], timings: dict[str, float]) -> FrameRecord:

@@ -37,6 +37,8 @@ from wamival.check import check_array
 from wamival.config import CNNConfig, RefineConfig
 from wamival.types import Candidates, Detection, FrameDetections, LPPlacement
 
+__all__ = ["detections_from_outputs", "heatmap_peaks", "place_lp_windows", "route_blobs"]
+
 
 def _near_pairs(xy: np.ndarray, radius: float) -> np.ndarray:
     if len(xy) < 2 or radius <= 0:

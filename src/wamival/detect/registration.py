@@ -31,6 +31,8 @@ from wamival.config import RegistrationConfig
 from wamival.geometry import normalise_homography
 from wamival.types import RegistrationResult
 
+__all__ = ["chain", "coarse_features", "CoarseFeatures", "compose", "estimate_homography"]
+
 
 def _failed(n_matches: int, n_inliers: int, reason: str) -> RegistrationResult:
     return RegistrationResult(None, n_matches, n_inliers, False, reason)

@@ -13,6 +13,8 @@ import numpy as np
 
 from wamival.check import check_array
 
+__all__ = ["extract_windows", "window_origins"]
+
 
 def window_origins(centres: np.ndarray, size: int) -> np.ndarray:
     """(K, 2) int64 top-left corners (x0, y0) of ``size`` px windows centred on ``centres`` (K, 2) (x, y)."""

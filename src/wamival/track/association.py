@@ -17,6 +17,8 @@ import numpy as np
 from wamival.check import check_array
 from wamival.track.kalman import mahalanobis_many
 
+__all__ = ["associate", "Association"]
+
 
 @dataclass(frozen=True)
 class Association:

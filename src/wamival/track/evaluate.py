@@ -18,6 +18,15 @@ from wamival.check import check_array
 from wamival.geometry import check_homography
 from wamival.types import Detection, FrameDetections, GroundTruth, Track
 
+__all__ = [
+    "detections_from_truth",
+    "evaluate_track",
+    "QualitySummary",
+    "summarise",
+    "TrackEvaluation",
+    "visible_moving_targets",
+]
+
 
 @dataclass(frozen=True, eq=False)
 class TrackEvaluation:

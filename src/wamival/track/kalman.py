@@ -25,6 +25,23 @@ import numpy as np
 from wamival.check import check_array
 from wamival.geometry import apply_homography, check_homography, homography_jacobian
 
+__all__ = [
+    "carry_state",
+    "carry_states",
+    "constant_velocity_model",
+    "innovation",
+    "innovation_covariances",
+    "inverse_2x2",
+    "KalmanFilter",
+    "mahalanobis",
+    "mahalanobis_many",
+    "measurement_model",
+    "predict",
+    "predict_states",
+    "update",
+    "update_states",
+]
+
 
 def constant_velocity_model(
     dt: float = 1.0, sigma_q: float = 3.0, *, continuous: bool = False

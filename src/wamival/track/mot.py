@@ -27,6 +27,18 @@ from scipy.spatial.distance import cdist
 from wamival.track.multi_io import TrackRows
 from wamival.types import GroundTruth
 
+__all__ = [
+    "LIBRARIES",
+    "build_sequences",
+    "evaluate_tracks",
+    "hota_summary",
+    "motmetrics_summary",
+    "ospa_summary",
+    "require_libraries",
+    "Sequences",
+    "trackeval_data",
+]
+
 LIBRARIES = ("motmetrics", "trackeval", "stonesoup")
 
 

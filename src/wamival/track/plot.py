@@ -18,6 +18,8 @@ from wamival.geometry import apply_homography
 from wamival.io import atomic_path
 from wamival.types import Track
 
+__all__ = ["plot_track", "start_from_frame_chain"]
+
 
 def start_from_frame_chain(
     cur_from_prev: Mapping[int, np.ndarray | None], start_frame: int, end_frame: int

@@ -18,6 +18,8 @@ import numpy as np
 from wamival.io import atomic_path, read_csv_table
 from wamival.types import Track, TrackStep
 
+__all__ = ["COLUMNS", "COV_COLUMNS", "read_track_csv", "write_track_csv"]
+
 _NAMES = ("x", "y", "vx", "vy")
 _UPPER = [(i, j) for i in range(4) for j in range(i, 4)]
 COV_COLUMNS = tuple(f"cov_{_NAMES[i]}_{_NAMES[j]}" for i, j in _UPPER)

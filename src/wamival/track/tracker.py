@@ -34,6 +34,15 @@ from wamival.track.association import associate
 from wamival.track.kalman import carry_state, constant_velocity_model, measurement_model, predict, update
 from wamival.types import FrameDetections, GroundTruth, Track, TrackStep
 
+__all__ = [
+    "advance",
+    "check_start_point",
+    "initial_step",
+    "resume_track",
+    "run_tracker",
+    "start_from_truth",
+]
+
 
 def _models(config: TrackConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     f, q = constant_velocity_model(1.0, config.sigma_q)
