@@ -18,10 +18,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from wamival import vocab
+
 
 def _require(ok: bool, key: str, message: str) -> None:
     if not ok:
         raise ValueError(f"config: {key} {message}")
+
+
+def _require_one_of(value: str, names: tuple[str, ...], key: str) -> None:
+    _require(value in names, key, f"must be {vocab.one_of(names)}, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -256,19 +262,16 @@ class ValidateConfig:
     def __post_init__(self) -> None:
         _require(0 < self.confidence < 1, "validate.confidence",
                  "(of the binomial intervals) must be in (0, 1)")
-        _require(self.interval in ("wilson", "clopper-pearson"), "validate.interval",
-                 "must be wilson or clopper-pearson")
+        _require_one_of(self.interval, vocab.INTERVALS, "validate.interval")
         _require(all(s >= 1 and k >= 1 for s, k in self.report_tests), "validate.report_tests",
                  "must be [s, k] pairs with s, k >= 1 (empty: every Test(s, k))")
         _require(self.same_location_px > 0, "validate.same_location_px", "(epsilon) must be > 0")
         _require(self.steps >= 1, "validate.steps", "must be >= 1")
         _require(all(s >= 1 for s in self.starts), "validate.starts", "must be >= 1")
         _require(all(k >= 1 for k in self.lengths), "validate.lengths", "must be >= 1")
-        _require(self.distance in ("sum", "mean", "max", "count"), "validate.distance",
-                 "must be sum, mean, max or count")
-        _require(self.strategy in ("miss", "decoy", "shift"), "validate.strategy",
-                 "must be miss, decoy or shift")
-        _require(self.norm in ("linf", "l2", "l0"), "validate.norm", "must be linf, l2 or l0")
+        _require_one_of(self.distance, vocab.DISTANCES, "validate.distance")
+        _require_one_of(self.strategy, vocab.STRATEGIES, "validate.strategy")
+        _require_one_of(self.norm, vocab.NORMS, "validate.norm")
         _require(self.epsilon > 0, "validate.epsilon", "(epsilon_0) must be > 0")
 
 

@@ -40,8 +40,8 @@ import numpy as np
 
 from wamival.config import ValidateConfig, _build
 from wamival.types import GroundTruth
-from wamival.validate.distance import DISTANCE_NAMES
-from wamival.validate.records import COVERAGE_CRITERIA, ENGINE_NORMS, NORMS, STRATEGIES, RunKey
+from wamival.validate.records import RunKey
+from wamival.vocab import ADVERSARY_CRITERIA, DISTANCES, ENGINES, NORMS, STRATEGIES, engine_norms
 
 
 def _require(ok: bool, key: str, message: str) -> None:
@@ -139,21 +139,21 @@ class CampaignConfig:
         _require(min(self.epsilons) > 0, "epsilons",
                  f"(the budgets epsilon_0) must be > 0, got {min(self.epsilons)}")
         _require(min(self.thresholds) >= 0, "thresholds", f"(E) must be >= 0, got {min(self.thresholds)}")
-        _require(self.distance in DISTANCE_NAMES, "distance", f"must be one of {', '.join(DISTANCE_NAMES)}")
+        _require(self.distance in DISTANCES, "distance", f"must be one of {', '.join(DISTANCES)}")
         _require(self.same_location_px > 0, "same_location_px", "(epsilon) must be > 0 pixels")
-        _require(self.engine == "auto" or self.engine in ENGINE_NORMS, "engine",
-                 f"must be auto or one of {', '.join(ENGINE_NORMS)}, got {self.engine!r}")
+        _require(self.engine == "auto" or self.engine in ENGINES, "engine",
+                 f"must be auto or one of {', '.join(ENGINES)}, got {self.engine!r}")
         if self.engine != "auto":
-            bad = sorted(set(self.norms) - set(ENGINE_NORMS[self.engine]))
+            supported = engine_norms(self.engine)
+            bad = sorted(set(self.norms) - set(supported))
             _require(not bad, "engine", f"= {self.engine} does not search under {', '.join(bad)} (it "
-                     f"supports {', '.join(ENGINE_NORMS[self.engine])}); use engine = \"auto\" or drop "
-                     "those norms")
+                     f"supports {', '.join(supported)}); use engine = \"auto\" or drop those norms")
         _require(len(self.trackers) > 0 and _distinct(self.trackers), "trackers",
                  f"must list paper and/or multi, each once, got {list(self.trackers)}")
         bad = sorted(set(self.trackers) - set(TRACKERS))
         _require(not bad, "trackers", f"must be among {', '.join(TRACKERS)}; unknown: {', '.join(bad)}")
-        _require(self.criterion in COVERAGE_CRITERIA, "criterion",
-                 f"must be one of {', '.join(COVERAGE_CRITERIA)}, got {self.criterion!r}")
+        _require(self.criterion in ADVERSARY_CRITERIA, "criterion",
+                 f"must be one of {', '.join(ADVERSARY_CRITERIA)}, got {self.criterion!r}")
 
     @classmethod
     def from_dict(

@@ -6,6 +6,7 @@ import argparse
 import importlib
 from pathlib import Path
 
+from wamival import vocab
 from wamival.config import Config
 
 __all__ = ["load_model", "register", "run"]
@@ -28,10 +29,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--criterion",
         metavar="CRIT",
-        help="nc, ss, ds, sv, dv, kmnc, nbc, snac, topk or misclassify (default: dnntest.criterion)",
+        help=f"{vocab.one_of(vocab.CRITERIA)} (default: dnntest.criterion)",
     )
-    p.add_argument("--engine", metavar="ENGINE", help="gradient, lp or l0 (default: dnntest.engine)")
-    p.add_argument("--norm", choices=("linf", "l2", "l0"), help="distance norm (default: dnntest.norm)")
+    p.add_argument("--engine", metavar="ENGINE",
+                   help=f"{vocab.one_of(vocab.ENGINES)} (default: dnntest.engine)")
+    p.add_argument("--norm", choices=vocab.NORMS, help="distance norm (default: dnntest.norm)")
     p.add_argument("--epsilon", type=float, help="distance bound (l0: number of elements)")
     p.add_argument("--budget", type=int, help="iterations")
     p.add_argument("--seed", type=int, help="random seed")
@@ -141,7 +143,7 @@ def run(args: argparse.Namespace, config: Config) -> int:
     wrapper = ModelWrapper(model, input_shape=shape, input_range=input_range)
     torch.manual_seed(seed)
     prof = None
-    if criterion_name in ("kmnc", "nbc", "snac", "topk"):
+    if criterion_name in vocab.DEEPGAUGE_KINDS:
         prof_inputs = np.load(args.profile_inputs).astype(np.float32) if args.profile_inputs else inputs
         prof = profile(wrapper, prof_inputs, granularity=args.granularity or "neuron")
     criterion = make_criterion(

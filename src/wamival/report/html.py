@@ -31,8 +31,8 @@ from wamival.io import atomic_directory
 from wamival.report import plots
 from wamival.report.answers import q1_sentence, q2_sentence, setting_label
 from wamival.validate.analysis import Analysis, Setting, analyse, distance_unit
-from wamival.validate.distance import DISTANCE_NAMES
 from wamival.validate.records import RunRecord
+from wamival.vocab import DISTANCES
 
 #: A frame image (H, W) uint8 in whose pixels a target's tracks are drawn, or None when unavailable.
 FrameSource = Callable[[int], np.ndarray | None]
@@ -521,7 +521,7 @@ def _runs(page: _Page, records: Sequence[RunRecord]) -> None:
         "norm",
         "epsilon",
         "ok",
-        *DISTANCE_NAMES,
+        *DISTANCES,
         "steps",
         "original_halt_step",
         "attacked_halt_step",

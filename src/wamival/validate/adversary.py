@@ -52,7 +52,7 @@ from wamival.dnntest.engines import make_engine
 from wamival.dnntest.engines.base import Engine, distance
 from wamival.dnntest.model import ModelWrapper
 from wamival.types import FrameRecord, TrackStep
-from wamival.validate.records import AUTO_ENGINE, COVERAGE_CRITERIA, ENGINE_NORMS
+from wamival.vocab import ADVERSARY_CRITERIA, STRATEGIES, auto_engine, engine_norms, one_of
 
 
 def _logit(p: float) -> float:
@@ -239,20 +239,19 @@ class Shift(Strategy):
 
 def make_strategy(name: str) -> Strategy:
     """A strategy by name: ``miss``, ``decoy`` or ``shift``."""
-    strategies: dict[str, type[Strategy]] = {"miss": Miss, "decoy": Decoy, "shift": Shift}
+    strategies: dict[str, type[Strategy]] = {cls.name: cls for cls in (Miss, Decoy, Shift)}
     if name not in strategies:
-        raise ValueError(f"unknown strategy {name!r}; choose miss, decoy or shift")
+        raise ValueError(f"unknown strategy {name!r}; choose {one_of(STRATEGIES)}")
     return strategies[name]()
 
 
 def engine_for(norm: str, engine: str = "auto") -> str:
     """The engine name for a norm (``auto``: gradient for L_inf / L_2, l0 for L_0); checks they fit."""
-    name = AUTO_ENGINE[norm] if engine == "auto" else engine
-    if name not in ENGINE_NORMS:
-        raise ValueError(f"unknown engine {engine!r}; choose auto, gradient, lp or l0")
-    if norm not in ENGINE_NORMS[name]:
+    name = auto_engine(norm) if engine == "auto" else engine
+    supported = engine_norms(name)
+    if norm not in supported:
         raise ValueError(f"engine {name} does not search under the {norm} norm (it supports "
-                         f"{', '.join(ENGINE_NORMS[name])}); pick another engine or engine = \"auto\"")
+                         f"{', '.join(supported)}); pick another engine or engine = \"auto\"")
     return name
 
 
@@ -311,8 +310,8 @@ class Adversary:
         if self.norm == "l0" and self.epsilon > 1:
             raise ValueError(f"under l0 epsilon is the fraction of a window's elements that may change and "
                              f"must be <= 1, got {self.epsilon}")
-        if self.criterion not in COVERAGE_CRITERIA:
-            raise ValueError(f"coverage criterion must be one of {', '.join(COVERAGE_CRITERIA)}, "
+        if self.criterion not in ADVERSARY_CRITERIA:
+            raise ValueError(f"coverage criterion must be one of {', '.join(ADVERSARY_CRITERIA)}, "
                              f"got {self.criterion!r}")
         self._engine = make_engine(engine_for(self.norm, self.engine), seed=self.seed, steps=self.steps,
                                    time_limit=self.time_limit)

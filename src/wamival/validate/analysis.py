@@ -33,10 +33,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats
 
-from wamival.validate.distance import DISTANCE_NAMES
 from wamival.validate.records import RunKey, RunRecord
-
-INTERVALS: tuple[str, ...] = ("wilson", "clopper-pearson")
+from wamival.vocab import DISTANCES, INTERVALS
 
 Setting = tuple[str, str, float]
 """(strategy, norm, epsilon_0) of a group of runs."""
@@ -253,8 +251,8 @@ def setting_of(key: RunKey) -> Setting:
 
 def heat_map(records: Sequence[RunRecord], *, setting: Setting, distance: str) -> HeatMap:
     """The mean over targets of ``distance`` on the (s, k) grid of ``setting`` (successful runs)."""
-    if distance not in DISTANCE_NAMES:
-        raise ValueError(f"unknown track distance {distance!r}; use one of {', '.join(DISTANCE_NAMES)}")
+    if distance not in DISTANCES:
+        raise ValueError(f"unknown track distance {distance!r}; use one of {', '.join(DISTANCES)}")
     mine = [r for r in records if r.ok and setting_of(r.key) == setting]
     starts = tuple(sorted({r.key.s for r in mine}))
     lengths = tuple(sorted({r.key.k for r in mine}))
@@ -365,8 +363,8 @@ def analyse(
     good = [r for r in records if r.ok]
     if distance is None:
         distance = good[0].distance if good else "max"
-    if distance not in DISTANCE_NAMES:
-        raise ValueError(f"unknown track distance {distance!r}; use one of {', '.join(DISTANCE_NAMES)}")
+    if distance not in DISTANCES:
+        raise ValueError(f"unknown track distance {distance!r}; use one of {', '.join(DISTANCES)}")
     if thresholds is None:
         thresholds = sorted({t for r in good for t in r.thresholds})
     thresholds = tuple(float(t) for t in thresholds)
@@ -377,7 +375,7 @@ def analyse(
     for r in good:
         by_setting[setting_of(r.key)].append(r)
 
-    heat_maps = tuple(heat_map(good, setting=st, distance=name) for st in settings for name in DISTANCE_NAMES)
+    heat_maps = tuple(heat_map(good, setting=st, distance=name) for st in settings for name in DISTANCES)
     violations = []
     for st in settings:
         values = [r.distances.value(distance) for r in by_setting[st]]

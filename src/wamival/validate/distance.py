@@ -30,9 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wamival.check import check_array
-
-#: The names of the four track distances, in report order.
-DISTANCE_NAMES: tuple[str, ...] = ("sum", "mean", "max", "count")
+from wamival.vocab import DISTANCES
 
 
 def dist_loc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -97,9 +95,9 @@ class TrackDistances:
         return self.attacked_halt_step is not None
 
     def value(self, name: str) -> float:
-        """The distance called ``name`` (one of :data:`DISTANCE_NAMES`) as a float."""
-        if name not in DISTANCE_NAMES:
-            raise ValueError(f"unknown track distance {name!r}; use one of {', '.join(DISTANCE_NAMES)}")
+        """The distance called ``name`` (one of :data:`wamival.vocab.DISTANCES`) as a float."""
+        if name not in DISTANCES:
+            raise ValueError(f"unknown track distance {name!r}; use one of {', '.join(DISTANCES)}")
         return float(getattr(self, name))
 
     def violates(self, threshold: float, *, distance: str) -> bool:

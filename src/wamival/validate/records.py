@@ -16,14 +16,7 @@ import numpy as np
 
 from wamival.check import check_array
 from wamival.validate.distance import TrackDistances, track_distances
-
-STRATEGIES: tuple[str, ...] = ("miss", "decoy", "shift")
-NORMS: tuple[str, ...] = ("linf", "l2", "l0")
-#: The test generator's engines and the norms each searches under (``auto`` picks by norm).
-ENGINE_NORMS: dict[str, tuple[str, ...]] = {"gradient": ("linf", "l2"), "lp": ("linf",), "l0": ("l0",)}
-AUTO_ENGINE: dict[str, str] = {"linf": "gradient", "l2": "gradient", "l0": "l0"}
-#: Coverage criteria an adversary measures on its perturbed windows (no profiling data needed).
-COVERAGE_CRITERIA: tuple[str, ...] = ("nc", "ss", "ds", "sv", "dv")
+from wamival.vocab import NORMS, STRATEGIES
 
 
 @dataclass(frozen=True, order=True)

@@ -3,7 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from wamival.validate.distance import DISTANCE_NAMES, dist_loc, track_distances
+from wamival.validate.distance import dist_loc, track_distances
+from wamival.vocab import DISTANCES
 
 
 def test_dist_loc_known_answers():
@@ -123,7 +124,7 @@ def test_brute_force_cross_check_on_random_tracks(seed):
 
 def test_value_names_and_bad_name():
     d = track_distances(np.zeros((2, 2)), np.ones((2, 2)), epsilon=1.0)
-    assert [d.value(n) for n in DISTANCE_NAMES] == [2 * math.sqrt(2), math.sqrt(2), math.sqrt(2), 2.0]
+    assert [d.value(n) for n in DISTANCES] == [2 * math.sqrt(2), math.sqrt(2), math.sqrt(2), 2.0]
     with pytest.raises(ValueError, match="unknown track distance"):
         d.value("median")
 

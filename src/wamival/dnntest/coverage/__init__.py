@@ -28,6 +28,7 @@ from wamival.dnntest.coverage.mcdc import MCDC, MCDC_KINDS
 from wamival.dnntest.coverage.misclassification import Misclassification
 from wamival.dnntest.coverage.neuron import NeuronCoverage
 from wamival.dnntest.model import ModelWrapper
+from wamival.vocab import CRITERIA, one_of
 
 __all__ = [
     "DEEPGAUGE_KINDS",
@@ -80,6 +81,4 @@ def make_criterion(
         return DeepGauge(wrapper, name, prof, k=k, top=top)
     if name == "misclassify":
         return Misclassification(wrapper)
-    raise ValueError(
-        f"unknown criterion {name!r}; choose nc, ss, ds, sv, dv, kmnc, nbc, snac, topk or misclassify"
-    )
+    raise ValueError(f"unknown criterion {name!r}; choose {one_of(CRITERIA)}")

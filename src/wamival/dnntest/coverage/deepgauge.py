@@ -23,10 +23,10 @@ from wamival.dnntest.coverage.base import (
     unit_values,
 )
 from wamival.dnntest.model import ModelWrapper
+from wamival.vocab import DEEPGAUGE_KINDS
 
 __all__ = ["DEEPGAUGE_KINDS", "DeepGauge", "Profile", "profile"]
 
-DEEPGAUGE_KINDS = ("kmnc", "nbc", "snac", "topk")
 
 
 @dataclass(frozen=True)

@@ -37,10 +37,10 @@ from wamival.dnntest.coverage.base import (
     unit_values,
 )
 from wamival.dnntest.model import ModelWrapper, PLGraph
+from wamival.vocab import MCDC_KINDS
 
 __all__ = ["MCDC", "MCDC_KINDS"]
 
-MCDC_KINDS = ("ss", "ds", "sv", "dv")
 
 
 def _structural_links(

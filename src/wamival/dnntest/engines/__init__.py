@@ -6,6 +6,7 @@ from wamival.dnntest.engines.l0 import L0Engine
 from wamival.dnntest.engines.lp import LPEngine
 
 __all__ = [
+    "ENGINE_CLASSES",
     "Engine",
     "EngineResult",
     "GradientEngine",
@@ -15,6 +16,10 @@ __all__ = [
     "make_engine",
     "surrogate_loss",
 ]
+
+
+#: The engines by name; each class declares the norms it searches under (``norms``).
+ENGINE_CLASSES: dict[str, type[Engine]] = {cls.name: cls for cls in (GradientEngine, LPEngine, L0Engine)}
 
 
 def make_engine(

@@ -12,6 +12,7 @@ import torch
 
 from wamival.dnntest.coverage import Acts, Condition, Criterion, Misclassification
 from wamival.dnntest.model import ModelWrapper
+from wamival.vocab import NORMS
 
 __all__ = [
     "NORMS",
@@ -24,7 +25,6 @@ __all__ = [
     "torch_threads",
 ]
 
-NORMS = ("linf", "l2", "l0")
 
 
 @dataclass(frozen=True)
