@@ -80,7 +80,7 @@ def main() -> int:
         target = max(cache.tracks, key=lambda t: sum(
             cache.track(t).steps[i - 1].detection_key is not None for i in attacked_steps
             if i - 1 < len(cache.track(t))))
-        adversary = Adversary(models, config, "linf", config.validate.epsilon)
+        adversary = Adversary(models, config, "linf", config.validate.attack_budget)
         strategy = make_strategy("miss")
         perturbed: dict[int, dict[str, dict[int, np.ndarray]]] = {}
         dets = dict(cache.detections)
@@ -147,9 +147,8 @@ def main() -> int:
         with_recompute = Timing(tuple(search_s + r for r in recompute_t.runs))
 
         spec = WorkerSpec(str(cache.directory), None, config.to_dict(), threads=args.threads)
-        task = CampaignTask(RunKey(target, args.s, args.k, "miss", "linf", config.validate.epsilon),
-                            (config.validate.threshold,), "max", config.validate.same_location_px,
-                            "auto", "nc")
+        task = CampaignTask(RunKey(target, args.s, args.k, "miss", "linf", config.validate.attack_budget),
+                            (config.validate.threshold,))
         t = time.perf_counter()
         worker = load_worker(spec)
         load_s = time.perf_counter() - t
@@ -158,7 +157,8 @@ def main() -> int:
         same_task = r_loaded.same_results(r_per_run)
     h, w = scene.shape
     print(f"scene: {args.preset} {w}x{h} px, frames 1..{last}; target {target}, Test({args.s},{args.k}), "
-          f"{n_windows} perturbed windows, miss linf {config.validate.epsilon:g}; {args.threads} threads")
+          f"{n_windows} perturbed windows, miss linf {config.validate.attack_budget:g}; "
+          f"{args.threads} threads")
     print(f"replay cache built in {build_s:.1f} s (one clean detector pass, once per scene)")
     print(f"median of {args.repeat} runs after a warm-up run (min-max); ratios from the medians, their "
           "spread from the extremes")

@@ -254,7 +254,9 @@ class ValidateConfig:
     distance: str = "max"
     strategy: str = "miss"
     norm: str = "linf"
-    epsilon: float = 0.1
+    attack_budget: float = 0.1
+    engine: str = "auto"
+    criterion: str = "nc"
     confidence: float = 0.95
     interval: str = "wilson"
     report_tests: tuple[tuple[int, int], ...] = ()
@@ -265,14 +267,41 @@ class ValidateConfig:
         _require_one_of(self.interval, vocab.INTERVALS, "validate.interval")
         _require(all(s >= 1 and k >= 1 for s, k in self.report_tests), "validate.report_tests",
                  "must be [s, k] pairs with s, k >= 1 (empty: every Test(s, k))")
-        _require(self.same_location_px > 0, "validate.same_location_px", "(epsilon) must be > 0")
+        _require(self.same_location_px > 0, "validate.same_location_px",
+                 "(the distance within which two locations are the same) must be > 0 px")
         _require(self.steps >= 1, "validate.steps", "must be >= 1")
         _require(all(s >= 1 for s in self.starts), "validate.starts", "must be >= 1")
         _require(all(k >= 1 for k in self.lengths), "validate.lengths", "must be >= 1")
         _require_one_of(self.distance, vocab.DISTANCES, "validate.distance")
         _require_one_of(self.strategy, vocab.STRATEGIES, "validate.strategy")
         _require_one_of(self.norm, vocab.NORMS, "validate.norm")
-        _require(self.epsilon > 0, "validate.epsilon", "(epsilon_0) must be > 0")
+        _require(self.threshold >= 0, "validate.threshold", "(E) must be >= 0")
+        _require(self.attack_budget > 0, "validate.attack_budget", "(epsilon_0) must be > 0")
+        _require(self.norm != "l0" or self.attack_budget <= 1, "validate.attack_budget",
+                 "must be <= 1 with the l0 norm (the fraction of a window's elements that may change)")
+        _require(self.engine == "auto" or self.engine in vocab.ENGINES, "validate.engine",
+                 f"must be auto or {vocab.one_of(vocab.ENGINES)}, got {self.engine!r}")
+        _require_one_of(self.criterion, vocab.ADVERSARY_CRITERIA, "validate.criterion")
+
+
+@dataclass(frozen=True)
+class AdversaryConfig:
+    """How hard the adversary's perturbation search tries (see :mod:`wamival.validate.adversary`).
+
+    ``steps``: gradient steps per search; ``time_limit_s``: seconds per search of the LP engine;
+    ``margin``: the logit margin by which a search aims to meet its goal (doubled on the one retry
+    after quantisation; the quantised window must meet half of it); ``seed``: the engines' random state.
+    """
+
+    steps: int = 50
+    time_limit_s: float = 5.0
+    margin: float = 0.25
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        _require(self.steps >= 1, "adversary.steps", "(gradient steps per search) must be >= 1")
+        _require(self.time_limit_s > 0, "adversary.time_limit_s", "must be > 0 seconds")
+        _require(self.margin > 0, "adversary.margin", "(a logit margin) must be > 0")
 
 
 @dataclass(frozen=True)
@@ -289,6 +318,7 @@ class Config:
     track: TrackConfig = field(default_factory=TrackConfig)
     dnntest: DNNTestConfig = field(default_factory=DNNTestConfig)
     validate: ValidateConfig = field(default_factory=ValidateConfig)
+    adversary: AdversaryConfig = field(default_factory=AdversaryConfig)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Config:
@@ -342,6 +372,36 @@ def _plain(value: Any) -> Any:
     return value
 
 
+#: Keys that were renamed: old dotted key -> new one. Reading an old key is an error naming the new one.
+RENAMED_KEYS: dict[str, str] = {
+    "validate.epsilon": "validate.attack_budget",
+}
+
+
+def _refuse_renamed(key: str) -> None:
+    if key in RENAMED_KEYS:
+        new = RENAMED_KEYS[key]
+        raise ValueError(f"config: {key} was renamed {new} (the attack budget epsilon_0 is not the "
+                         f"same-location distance validate.same_location_px); write {new} instead")
+
+
+def replace_section(section: Any, changes: dict[str, Any], *, key: str) -> Any:
+    """``section`` (one section of the tree, e.g. a :class:`ValidateConfig`) with ``changes`` applied.
+
+    ``changes`` are parsed as a config file's table would be: an unknown key, a wrong type or a value
+    out of range raises ``ValueError`` naming ``key.name`` (``key`` is the section's name, ``validate``).
+    """
+    return _build(type(section), {**_plain(dataclasses.asdict(section)), **changes}, key + ".")
+
+
+def parse_value(section: type, name: str, value: Any, *, key: str) -> Any:
+    """``value`` read as the field ``name`` of the dataclass ``section`` is read from a file (types
+    checked, lists as tuples); ranges are the section's to check. ``ValueError`` names ``key``."""
+    hints = typing.get_type_hints(section)
+    _require(name in hints, key, f"is not a key of {section.__name__}")
+    return _coerce(hints[name], value, key)
+
+
 def _build(cls: type, data: Any, prefix: str) -> Any:
     if not isinstance(data, dict):
         where = prefix.rstrip(".") or "top level"
@@ -349,6 +409,8 @@ def _build(cls: type, data: Any, prefix: str) -> Any:
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - names)
+    for old in unknown:
+        _refuse_renamed(prefix + old)
     if unknown:
         where = prefix.rstrip(".") or "top level"
         raise ValueError(

@@ -6,7 +6,8 @@
 3. Run a campaign (``DIR/campaign.toml``, results in ``DIR/campaign``): ``--targets`` (3) moving
    vehicles sampled among those visible for the whole track, tracks of 30 steps from frame 6 (after the
    background model's warm-up), the paper's grid s in 5..20, k in 1..4, the ``miss`` attack under
-   L_inf with epsilon_0 = ``validate.epsilon`` and threshold E = ``validate.threshold``. An earlier
+   L_inf with the attack budget epsilon_0 = ``validate.attack_budget`` and threshold E =
+   ``validate.threshold``. An earlier
    demo's store with the same configuration is resumed (``--fresh`` starts over).
 4. Write the report (``DIR/campaign/report/index.html``), print Q1 and Q2 as answered there and the
    path to open.
@@ -75,7 +76,7 @@ def campaign_toml(scene_dir: Path, config: Config, targets: int) -> str:
         f"lengths = {lst(v.lengths)}\n"
         f'strategies = ["{v.strategy}"]\n'
         f'norms = ["{v.norm}"]\n'
-        f"epsilons = [{v.epsilon:g}]\n"
+        f"attack_budgets = [{v.attack_budget:g}]\n"
         f"thresholds = [{v.threshold:g}]\n"
         f'distance = "{v.distance}"\n'
         f"same_location_px = {v.same_location_px:g}\n"
@@ -128,7 +129,7 @@ def run(args: argparse.Namespace, config: Config) -> int:
     try:
         prepared = prepare_campaign(campaign, config=config, out=campaign_dir, resume=resume)
     except ValueError as exc:
-        if "different config" not in str(exc):
+        if "different config" not in str(exc) and "store schema" not in str(exc):
             raise
         print("demo: the earlier demo's results were made with another configuration; starting over")
         shutil.rmtree(campaign_dir)

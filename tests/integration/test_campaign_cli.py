@@ -85,7 +85,8 @@ def _fails(argv: list[str], capsys: pytest.CaptureFixture, *needles: str) -> Non
 
 @pytest.mark.parametrize(("extra", "needle"), [
     ("colour = 3\n", "colour"),
-    ("epsilons = [-0.1]\n", "epsilons"),
+    ("attack_budgets = [-0.1]\n", "attack_budgets"),
+    ("epsilons = [0.1]\n", "epsilons was renamed attack_budgets"),
     ("criterion = \"kmnc\"\n", "criterion"),
     ("engine = \"lp\"\nnorms = [\"l2\"]\n", "does not search under l2"),
 ])

@@ -14,7 +14,6 @@ commit message::
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import sys
@@ -57,11 +56,14 @@ def _record_dump(record: Any) -> dict[str, Any]:
     d = record.distances
     return {
         "key": {"target": key.target, "s": key.s, "k": key.k, "strategy": key.strategy, "norm": key.norm,
-                "budget": key.epsilon},
+                "budget": key.attack_budget},
         "error": record.error,
         "original": None if record.original is None else record.original.tolist(),
         "attacked": None if record.attacked is None else record.attacked.tolist(),
-        "distances": None if d is None else dataclasses.asdict(d),
+        "distances": None if d is None else {
+            "sum": d.sum, "mean": d.mean, "max": d.max, "count": d.count, "epsilon": d.same_location_px,
+            "steps": d.steps, "per_step": list(d.per_step), "original_halt_step": d.original_halt_step,
+            "attacked_halt_step": d.attacked_halt_step},
         "thresholds": list(record.thresholds),
         "violated": list(record.violated),
         "distance": record.distance,

@@ -94,6 +94,14 @@ def test_to_dict_is_plain_and_parsable() -> None:
     ("cnn.lp_output=14", "config: cnn.lp_output must divide cnn.lp_window"),
     ("background.n_frames=1", "config: background.n_frames (L) must be >= 2"),
     ("validate.starts=[0, 5]", "config: validate.starts must be >= 1"),
+    ("validate.epsilon=0.2", "config: validate.epsilon was renamed validate.attack_budget"),
+    ("validate.attack_budget=0", "config: validate.attack_budget (epsilon_0) must be > 0"),
+    ("validate.threshold=-1", "config: validate.threshold (E) must be >= 0"),
+    ("validate.engine=pgd", "config: validate.engine must be auto or gradient, lp or l0, got 'pgd'"),
+    ("validate.criterion=kmnc", "config: validate.criterion must be nc, ss, ds, sv or dv, got 'kmnc'"),
+    ("validate.distance=median", "config: validate.distance must be sum, mean, max or count, got 'median'"),
+    ("adversary.steps=0", "config: adversary.steps (gradient steps per search) must be >= 1"),
+    ("adversary.time_limit_s=0", "config: adversary.time_limit_s must be > 0 seconds"),
     ("scene.preset=huge", "config: scene.preset must be small, default or wpafb"),
     ("track.sigma_q=abc", "config: track.sigma_q must be a number, got 'abc'"),
     ("track.sigma_q=true", "config: track.sigma_q must be a number, got True"),
@@ -149,3 +157,28 @@ def test_unreadable_config_files_are_one_clear_error(tmp_path: Path) -> None:
     binary.write_text("track = 5\n")
     with pytest.raises(ValueError, match=r"c\.toml: config: track must be a table, got int$"):
         Config.from_toml(binary)
+
+
+def test_l0_budget_is_a_fraction() -> None:
+    assert Config().with_overrides(["validate.norm=l0", "validate.attack_budget=0.02"]).validate.norm == "l0"
+    with pytest.raises(ValueError, match="validate.attack_budget must be <= 1 with the l0 norm"):
+        Config().with_overrides(["validate.norm=l0", "validate.attack_budget=2"])
+
+
+def test_replace_section_checks_like_a_file() -> None:
+    from wamival.config import ValidateConfig, parse_value, replace_section
+
+    v = replace_section(ValidateConfig(), {"starts": [2, 3], "attack_budget": 1}, key="validate")
+    assert v == ValidateConfig(starts=(2, 3), attack_budget=1.0) and isinstance(v.attack_budget, float)
+    with pytest.raises(ValueError, match="config: validate.starts must be a list, got 2"):
+        replace_section(ValidateConfig(), {"starts": 2}, key="validate")
+    with pytest.raises(ValueError, match=r"config: unknown key\(s\) validate.colour"):
+        replace_section(ValidateConfig(), {"colour": 2}, key="validate")
+    assert parse_value(ValidateConfig, "lengths", [1, 2], key="lengths") == (1, 2)
+    with pytest.raises(ValueError, match="config: norms must be a string, got 3"):
+        parse_value(ValidateConfig, "norm", 3, key="norms")
+
+
+def test_adversary_section_defaults() -> None:
+    a = Config().adversary
+    assert (a.steps, a.time_limit_s, a.margin, a.seed) == (50, 5.0, 0.25, 0)

@@ -4,8 +4,8 @@
 and its ground truth, checks the campaign against them (:func:`~wamival.campaign.campaign_config.
 validate_campaign`), loads the models and opens the results store (``--resume`` with a store of another
 configuration is refused here). :func:`run_campaign` then builds (or reuses) the replay cache in
-``OUT/cache`` with one detector pass over the scene, and runs every (target, strategy, norm, epsilon,
-s, k) as an independent task over that read-only cache with
+``OUT/cache`` with one detector pass over the scene, and runs every (target, strategy, norm, attack
+budget, s, k) as an independent task over that read-only cache with
 :func:`~wamival.campaign.runner.run_into_store` on an executor (local processes or Ray,
 :mod:`wamival.campaign.executors`), one committed record per run.
 Each worker loads the models, the cache and the wrapped networks once (:class:`CampaignWorker`, built
@@ -13,7 +13,9 @@ by :func:`load_worker` as the executor's per-worker ``setup``), not once per run
 
 The store's configuration is ``{"campaign": <the campaign>, "config": <Config.to_dict()>,
 "models_sha256": <digest of both networks' weights>}``, so ``--resume`` with other models is refused
-too; the tracker's ``max_steps`` is set to the campaign's ``steps`` so the clean tracks have that length.
+too. The run configuration is the package's with the campaign's ``validate`` section (engine, criterion,
+distance, same-location distance, ...) and the tracker's ``max_steps`` set to the campaign's ``steps``,
+so the clean tracks have that length; the adversary's search knobs are its ``[adversary]`` section.
 The replay cache is rebuilt when the scene, the weights, the detector's configuration, the track span
 or the targets differ from those it was built from.
 """
@@ -40,14 +42,14 @@ CACHE_DIRNAME = "cache"
 
 @dataclass(frozen=True)
 class CampaignTask:
-    """One run for a worker: its key and how to measure it (plain, picklable values)."""
+    """One run for a worker: its key and the thresholds E of its verdicts (plain, picklable values).
+
+    Everything else a run needs (distance, same-location distance, engine, criterion, the search's
+    knobs) is the worker's configuration, the campaign's run configuration.
+    """
 
     key: RunKey
     thresholds: tuple[float, ...]
-    distance: str
-    same_location_px: float
-    engine: str
-    criterion: str
 
 
 def task_key(task: CampaignTask) -> RunKey:
@@ -90,12 +92,12 @@ class CampaignWorker:
         self.cache = cache
         self.wrappers: dict[str, Any] = {}
 
-    def adversary(self, norm: str, epsilon: float, *, engine: str, criterion: str):  # -> Adversary
-        """A fresh adversary for one run, sharing this worker's wrapped networks."""
+    def adversary(self, norm: str, attack_budget: float):  # -> Adversary
+        """A fresh adversary for one run (the rest of its settings the configuration's), sharing this
+        worker's wrapped networks."""
         from wamival.validate.adversary import Adversary
 
-        return Adversary(self.models, self.config, norm, float(epsilon), engine=engine, criterion=criterion,
-                         wrappers=self.wrappers)
+        return Adversary(self.models, self.config, norm, float(attack_budget), wrappers=self.wrappers)
 
 
 def load_worker(spec: WorkerSpec) -> CampaignWorker:
@@ -108,7 +110,7 @@ def load_worker(spec: WorkerSpec) -> CampaignWorker:
     config = Config.from_dict(spec.config)
     worker = CampaignWorker(config, load_campaign_models(spec.models, config.cnn),
                             ReplayCache.load(spec.cache_dir, config=config))
-    probe = worker.adversary("linf", 0.1, engine="auto", criterion="nc")
+    probe = worker.adversary("linf", 0.1)
     for net in ("dr", "lp"):
         probe.wrapper(net)
     return worker
@@ -119,11 +121,10 @@ def run_task(worker: CampaignWorker, task: CampaignTask) -> RunRecord:
     from wamival.validate.adversary import make_strategy
     from wamival.validate.test import run_test
 
-    k = task.key
-    adversary = worker.adversary(k.norm, k.epsilon, engine=task.engine, criterion=task.criterion)
+    k, v = task.key, worker.config.validate
     return run_test(worker.cache, k.target, k.s, k.k, strategy=make_strategy(k.strategy),
-                    adversary=adversary, thresholds=task.thresholds, distance=task.distance,
-                    same_location_px=task.same_location_px)
+                    adversary=worker.adversary(k.norm, k.attack_budget), thresholds=task.thresholds,
+                    distance=v.distance, same_location_px=v.same_location_px)
 
 
 @dataclass
@@ -154,8 +155,10 @@ def models_digest(models: Any) -> str:
 
 
 def campaign_run_config(config: Config, campaign: CampaignConfig) -> Config:
-    """``config`` with the tracker's ``max_steps`` set to the campaign's track length."""
-    return dataclasses.replace(config, track=dataclasses.replace(config.track, max_steps=campaign.steps))
+    """``config`` with the campaign's ``validate`` section and the tracker's ``max_steps`` set to the
+    campaign's track length."""
+    return dataclasses.replace(config, validate=campaign.validate,
+                               track=dataclasses.replace(config.track, max_steps=campaign.validate.steps))
 
 
 def tracker_runs(campaign: CampaignConfig, *, config: Config, out: str | Path
@@ -192,7 +195,7 @@ def prepare_campaign(campaign: CampaignConfig, *, config: Config, out: str | Pat
 
     out = Path(out)
     scene = open_scene(campaign.scene)
-    first, last = campaign.first_frame, campaign.first_frame + campaign.steps - 1
+    first, last = campaign.first_frame, campaign.first_frame + campaign.validate.steps - 1
     validate_campaign(campaign, n_frames=len(scene))
     truths = {f: scene.frame(f).truth for f in range(first, last + 1)}
     if any(t is None for t in truths.values()):
@@ -221,7 +224,7 @@ def cache_for(prepared: PreparedCampaign, *, show_progress: bool | None = None):
     detection = {k: cfg.to_dict()[k] for k in ("registration", "background", "candidates", "cnn", "refine")}
     key = cache_key(str(Path(c.scene).resolve()), prepared.scene.metadata(), models_digest(prepared.models),
                     detection,
-                    c.first_frame, c.steps, {str(t): p for t, p in prepared.start_points.items()},
+                    c.first_frame, c.validate.steps, {str(t): p for t, p in prepared.start_points.items()},
                     {"warmup_frames": cfg.track.warmup_frames})
     directory = prepared.cache_dir or prepared.out / CACHE_DIRNAME
     if directory.is_dir():
@@ -232,8 +235,8 @@ def cache_for(prepared: PreparedCampaign, *, show_progress: bool | None = None):
         if cache is not None and cache.key == key:
             return cache
     return build_cache(iter(prepared.scene), directory, config=cfg, models=prepared.models,
-                       start_frame=c.first_frame, steps=c.steps, start_points=prepared.start_points, key=key,
-                       overwrite=True, show_progress=show_progress)
+                       start_frame=c.first_frame, steps=c.validate.steps, start_points=prepared.start_points,
+                       key=key, overwrite=True, show_progress=show_progress)
 
 
 @dataclass(frozen=True)
@@ -267,8 +270,7 @@ def run_campaign(
         t1 = time.perf_counter()
         spec = WorkerSpec(str(cache.directory), c.models, prepared.config.to_dict(),
                           threads=1 if executor.workers > 1 else 2)
-        tasks = [CampaignTask(key, tuple(c.thresholds), c.distance, c.same_location_px, c.engine, c.criterion)
-                 for key in c.run_keys(prepared.targets)]
+        tasks = [CampaignTask(key, tuple(c.thresholds)) for key in c.run_keys(prepared.targets)]
         summary = run_into_store(prepared.store, tasks, run_task, key_of=task_key, setup=load_worker,
                                  setup_arg=spec, executor=executor, retry_failed=retry_failed,
                                  show_progress=show_progress)
@@ -282,6 +284,7 @@ def describe(prepared: PreparedCampaign) -> str:
     c = prepared.campaign
     n = len(c.run_keys(prepared.targets))
     return (f"{len(prepared.targets)} targets {list(prepared.targets)} x {len(c.strategies)} strategies x "
-            f"{len(c.norms)} norms x {len(c.epsilons)} epsilons x {len(c.starts)} s x {len(c.lengths)} k = "
-            f"{n} runs; tracks of {c.steps} steps from frame {c.first_frame}")
+            f"{len(c.norms)} norms x {len(c.attack_budgets)} attack budgets x {len(c.validate.starts)} s x "
+            f"{len(c.validate.lengths)} k = {n} runs; tracks of {c.validate.steps} steps from frame "
+            f"{c.first_frame}")
 

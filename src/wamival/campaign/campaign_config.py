@@ -1,4 +1,4 @@
-"""The campaign configuration: which tracks, which Test(s, k) grid, which attacks (a TOML file).
+"""The campaign configuration: which tracks, and a grid over ``validate`` values (a TOML file).
 
 Example::
 
@@ -8,40 +8,60 @@ Example::
     targets = 5                  # a number: sample among moving vehicles visible for the whole track
     # targets = [3, 8, 12]       # or a list of ground-truth vehicle ids
     start_frame = 6              # first frame of every track (default: scene frame 1)
+    seed = 0                     # target sampling
+    trackers = ["paper"]         # systems under test: paper | multi; both run the same grid
+    # any key of the [validate] section, for every run:
     steps = 30                   # track length
     starts = [5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20]   # s, 1-based track steps
     lengths = [1, 2, 3, 4]       # k; attacked steps s .. s+k-1
-    strategies = ["miss"]        # miss | decoy | shift
-    norms = ["linf"]             # linf | l2 | l0
-    epsilons = [0.1]             # budgets epsilon_0 (> 0)
-    thresholds = [50.0]          # E, in the unit of the chosen distance
     distance = "max"             # sum | mean | max | count: the one the verdict uses
-    same_location_px = 10.0      # epsilon of the epsilon-count and of Q1's convergence
-    seed = 0                     # target sampling
+    same_location_px = 10.0      # two locations within this many pixels are the same (count, Q1)
     engine = "auto"              # the test generator's engine: auto (by norm) | gradient | lp | l0
     criterion = "nc"             # coverage measured on the perturbed windows: nc | ss | ds | sv | dv
-    trackers = ["paper"]         # systems under test: paper | multi; both run the same grid
+    # the grid: a list of values of one [validate] key (GRID_AXES)
+    strategies = ["miss"]        # validate.strategy: miss | decoy | shift
+    norms = ["linf"]             # validate.norm: linf | l2 | l0
+    attack_budgets = [0.1]       # validate.attack_budget: budgets epsilon_0 (> 0; <= 1 under l0)
+    thresholds = [50.0]          # validate.threshold: E, in the unit of the chosen distance
 
-Keys not given take the ``[validate]`` section of the package configuration (the paper's values).
-Parsing is as strict as :mod:`wamival.config` (its machinery is reused): an unknown key, a wrong type or
-a value out of range raises ``ValueError`` naming the key. :func:`validate_campaign` adds the checks
-that need the scene (frames, directories, targets), so that bad input fails before any work starts.
+A campaign is its own keys (``scene``, ``models``, ``targets``, ``start_frame``, ``seed``,
+``trackers``), the
+``validate`` values every run shares (keys not given take the ``[validate]`` section of the package
+configuration, the paper's values) and the grid's axes. Every value is read and checked by the
+configuration itself (:func:`wamival.config.replace_section`): an unknown key, a wrong type or a value
+out of range raises ``ValueError`` naming the key, and every combination of the grid is checked as a
+``validate`` section. :func:`validate_campaign` adds the checks that need the scene (frames,
+directories, targets), so that bad input fails before any work starts.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
 import tomllib
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from wamival.config import ValidateConfig, _build
+from wamival.config import RENAMED_KEYS, ValidateConfig, parse_value, replace_section
 from wamival.types import GroundTruth
 from wamival.validate.records import RunKey
-from wamival.vocab import ADVERSARY_CRITERIA, DISTANCES, ENGINES, NORMS, STRATEGIES, engine_norms
+from wamival.vocab import engine_norms
+
+#: The grid's axes: a campaign file's plural key -> the ``validate`` key whose values it lists. The
+#: first three span the runs; the thresholds are verdicts of every run.
+GRID_AXES: dict[str, str] = {
+    "strategies": "strategy", "norms": "norm", "attack_budgets": "attack_budget", "thresholds": "threshold",
+}
+#: The campaign's own keys, beside the ``validate`` keys and the grid's axes.
+CAMPAIGN_KEYS: tuple[str, ...] = ("scene", "models", "targets", "start_frame", "seed", "trackers")
+#: The systems under test a campaign can run (``track.tracker`` values).
+TRACKERS: tuple[str, ...] = ("paper", "multi")
+#: Keys a campaign file no longer takes, and the key to write instead.
+RENAMED_CAMPAIGN_KEYS: dict[str, str] = {"epsilons": "attack_budgets"}
 
 
 def _require(ok: bool, key: str, message: str) -> None:
@@ -53,14 +73,25 @@ def _distinct(values: Sequence[Any]) -> bool:
     return len(set(values)) == len(values)
 
 
+def _as_campaign_error(exc: ValueError) -> ValueError:
+    text = str(exc).replace("config: validate.", "campaign: ", 1)
+    return ValueError(text.replace("config: ", "campaign: ", 1))
+
+
 @dataclass(frozen=True)
 class CampaignConfig:
-    """A validation campaign: targets x strategies x norms x epsilons x the (s, k) grid.
+    """A validation campaign: targets x the grid (strategies x norms x attack budgets) x the (s, k) grid.
 
     Attributes
     ----------
     scene : str
         Scene directory.
+    validate : ValidateConfig
+        The values every run shares: track length ``steps``, the (s, k) grid ``starts`` x ``lengths``,
+        the verdict ``distance``, ``same_location_px``, the ``engine`` and coverage ``criterion``.
+    axes : tuple of (str, tuple)
+        The grid: ``(validate key, values)`` per axis of :data:`GRID_AXES` that the file lists; a key
+        without an axis takes its one value from ``validate`` (see :meth:`values`).
     models : str or None
         Models directory, or a user's pair as ``module:function`` (the module on PYTHONPATH); None for
         the package's shipped or cached models.
@@ -70,27 +101,9 @@ class CampaignConfig:
         How many targets to sample (seeded) among moving vehicles visible for the whole track; 0 when
         ``targets`` lists them. In TOML both are written ``targets`` (a list or a number).
     start_frame : int or None
-        Scene frame of every track's first step; None for frame 1.
-    steps : int
-        Track length in steps.
-    starts, lengths : tuple of int
-        The grid of Test(s, k): first attacked step s (1-based step of the track) and number of steps k.
-    strategies, norms : tuple of str
-    epsilons : tuple of float
-        Perturbation budgets epsilon_0 (> 0) under each norm.
-    thresholds : tuple of float
-        Reliability thresholds E (>= 0) for the verdict ``distance > E``.
-    distance : str
-        The track distance of the verdict: sum, mean, max or count.
-    same_location_px : float
-        Same-location epsilon in pixels (> 0).
+        Scene frame of every track's first step (None: frame 1).
     seed : int
         Seed of the target sampling.
-    engine : str
-        The DNN test generator's engine searching the perturbations: ``auto`` (gradient for L_inf and
-        L_2, l0 for L_0), ``gradient``, ``lp`` (L_inf only) or ``l0`` (L_0 only).
-    criterion : str
-        The coverage criterion measured on the perturbed windows: ``nc`` or an MC/DC kind.
     trackers : tuple of str
         The systems under test, ``paper`` (the single-target tracker) and/or ``multi`` (the
         multi-target tracker following the target's track): each runs the same grid over the same clean
@@ -98,22 +111,13 @@ class CampaignConfig:
     """
 
     scene: str
+    validate: ValidateConfig = field(default_factory=ValidateConfig)
+    axes: tuple[tuple[str, tuple[Any, ...]], ...] = ()
     models: str | None = None
     targets: tuple[int, ...] = ()
     sample_targets: int = 0
     start_frame: int | None = None
-    steps: int = 30
-    starts: tuple[int, ...] = tuple(range(5, 21))
-    lengths: tuple[int, ...] = (1, 2, 3, 4)
-    strategies: tuple[str, ...] = ("miss",)
-    norms: tuple[str, ...] = ("linf",)
-    epsilons: tuple[float, ...] = (0.1,)
-    thresholds: tuple[float, ...] = (50.0,)
-    distance: str = "max"
-    same_location_px: float = 10.0
     seed: int = 0
-    engine: str = "auto"
-    criterion: str = "nc"
     trackers: tuple[str, ...] = ("paper",)
 
     def __post_init__(self) -> None:
@@ -124,73 +128,95 @@ class CampaignConfig:
         _require(_distinct(self.targets), "targets", "lists a vehicle id twice")
         _require(self.start_frame is None or self.start_frame >= 1, "start_frame",
                  "must be >= 1 (frames are 1-based)")
-        _require(self.steps >= 1, "steps", "must be >= 1")
-        for name in ("starts", "lengths", "strategies", "norms", "epsilons", "thresholds"):
-            values = getattr(self, name)
+        v = self.validate
+        for name in ("starts", "lengths"):
+            values = getattr(v, name)
             _require(len(values) > 0, name, "must not be empty")
             _require(_distinct(values), name, f"lists a value twice: {list(values)}")
-        _require(min(self.starts) >= 1, "starts",
-                 f"(s) must be >= 1 (steps are 1-based), got {min(self.starts)}")
-        _require(min(self.lengths) >= 1, "lengths", f"(k) must be >= 1, got {min(self.lengths)}")
-        bad = sorted(set(self.strategies) - set(STRATEGIES))
-        _require(not bad, "strategies", f"must be among {', '.join(STRATEGIES)}; unknown: {', '.join(bad)}")
-        bad = sorted(set(self.norms) - set(NORMS))
-        _require(not bad, "norms", f"must be among {', '.join(NORMS)}; unknown: {', '.join(bad)}")
-        _require(min(self.epsilons) > 0, "epsilons",
-                 f"(the budgets epsilon_0) must be > 0, got {min(self.epsilons)}")
-        _require(min(self.thresholds) >= 0, "thresholds", f"(E) must be >= 0, got {min(self.thresholds)}")
-        _require(self.distance in DISTANCES, "distance", f"must be one of {', '.join(DISTANCES)}")
-        _require(self.same_location_px > 0, "same_location_px", "(epsilon) must be > 0 pixels")
-        _require(self.engine == "auto" or self.engine in ENGINES, "engine",
-                 f"must be auto or one of {', '.join(ENGINES)}, got {self.engine!r}")
-        if self.engine != "auto":
-            supported = engine_norms(self.engine)
+        plural = {key: name for name, key in GRID_AXES.items()}
+        for key, values in self.axes:
+            _require(key in plural, "axes", f"has no axis {key!r}; the axes are {', '.join(GRID_AXES)}")
+            _require(len(values) > 0, plural[key], "must not be empty")
+            _require(_distinct(values), plural[key], f"lists a value twice: {list(values)}")
+        for strategy, norm, budget in itertools.product(self.strategies, self.norms, self.attack_budgets):
+            self._check(plural, strategy=strategy, norm=norm, attack_budget=budget)
+        for threshold in self.thresholds:
+            self._check(plural, threshold=threshold)
+        if v.engine != "auto":
+            supported = engine_norms(v.engine)
             bad = sorted(set(self.norms) - set(supported))
-            _require(not bad, "engine", f"= {self.engine} does not search under {', '.join(bad)} (it "
+            _require(not bad, "engine", f"= {v.engine} does not search under {', '.join(bad)} (it "
                      f"supports {', '.join(supported)}); use engine = \"auto\" or drop those norms")
         _require(len(self.trackers) > 0 and _distinct(self.trackers), "trackers",
                  f"must list paper and/or multi, each once, got {list(self.trackers)}")
         bad = sorted(set(self.trackers) - set(TRACKERS))
         _require(not bad, "trackers", f"must be among {', '.join(TRACKERS)}; unknown: {', '.join(bad)}")
-        _require(self.criterion in ADVERSARY_CRITERIA, "criterion",
-                 f"must be one of {', '.join(ADVERSARY_CRITERIA)}, got {self.criterion!r}")
+
+    def _check(self, plural: Mapping[str, str], **values: Any) -> None:
+        try:
+            dataclasses.replace(self.validate, **values)
+        except ValueError as exc:
+            gridded = [k for k in values if k in dict(self.axes)]
+            names = " x ".join(plural[k] for k in gridded)
+            where = f"{names} = {', '.join(str(values[k]) for k in gridded)}: " if gridded else ""
+            raise ValueError(f"campaign: {where}{str(exc).removeprefix('config: ')}") from None
+
+    def values(self, key: str) -> tuple[Any, ...]:
+        """The values of ``validate`` key ``key`` in the grid: its axis, or its one ``validate`` value."""
+        return dict(self.axes).get(key, (getattr(self.validate, key),))
+
+    @property
+    def strategies(self) -> tuple[str, ...]:
+        return self.values("strategy")
+
+    @property
+    def norms(self) -> tuple[str, ...]:
+        return self.values("norm")
+
+    @property
+    def attack_budgets(self) -> tuple[float, ...]:
+        return self.values("attack_budget")
+
+    @property
+    def thresholds(self) -> tuple[float, ...]:
+        return self.values("threshold")
 
     @classmethod
     def from_dict(
         cls, data: Mapping[str, Any], *, defaults: ValidateConfig | None = None, base_dir: Path | None = None
     ) -> CampaignConfig:
-        """Build from a parsed TOML table; missing grid keys come from ``defaults`` (``[validate]``).
+        """Build from a parsed TOML table; ``validate`` keys not given come from ``defaults``.
 
         Relative ``scene`` and ``models`` paths are taken relative to ``base_dir`` when it is given.
         """
-        v = defaults or ValidateConfig()
         table = dict(data)
+        for old, new in {**RENAMED_CAMPAIGN_KEYS, **_renamed_validate_keys()}.items():
+            _require(old not in table, old, f"was renamed {new} (the attack budget epsilon_0, not the "
+                     f"same-location distance same_location_px); write {new} instead")
         _require("sample_targets" not in table, "sample_targets", "is written targets = N in the file")
         _require("scene" in table, "scene", 'is required: add scene = "DIR" (the scene directory)')
-        merged: dict[str, Any] = {
-            "steps": v.steps, "starts": list(v.starts), "lengths": list(v.lengths),
-            "strategies": [v.strategy], "norms": [v.norm], "epsilons": [v.epsilon],
-            "thresholds": [v.threshold], "distance": v.distance, "same_location_px": v.same_location_px,
-        }
-        targets = table.pop("targets", None)
-        merged.update(table)
-        if isinstance(targets, bool) or not isinstance(targets, (int, list)):
-            raise ValueError(
-                "campaign: targets is required: a list of vehicle ids or a number of targets to sample, "
-                f"got {targets!r}"
-            )
-        if isinstance(targets, int):
-            merged["sample_targets"] = targets
-            _require(targets >= 1, "targets", f"(a number of targets to sample) must be >= 1, got {targets}")
-        else:
-            merged["targets"] = targets
+        validate_keys = {f.name for f in dataclasses.fields(ValidateConfig)}
+        known = set(CAMPAIGN_KEYS) | validate_keys | set(GRID_AXES)
+        unknown = sorted(set(table) - known)
+        _require(not unknown, f"unknown key(s) {', '.join(unknown)}:",
+                 f"known: {', '.join(sorted(known))}")
+        for name, key in GRID_AXES.items():
+            _require(not (name in table and key in table), name,
+                     f"and {key} are both given; write the values as {name} = [...] only")
+        own = {k: table.pop(k) for k in CAMPAIGN_KEYS if k in table}
+        grid = {key: table.pop(name) for name, key in GRID_AXES.items() if name in table}
         try:
-            config = _build(cls, merged, "")
+            validate = replace_section(defaults or ValidateConfig(), table, key="validate")
+            axes = []
+            for name, key in GRID_AXES.items():
+                if key in grid:
+                    _require(isinstance(grid[key], list), name, f"must be a list of {key} values, got "
+                             f"{grid[key]!r}")
+                    values = tuple(parse_value(ValidateConfig, key, v, key=name) for v in grid[key])
+                    axes.append((key, values))
+            return _with_paths(cls(validate=validate, axes=tuple(axes), **_own_keys(own)), base_dir)
         except ValueError as exc:
-            raise ValueError(str(exc).replace("config: ", "campaign: ", 1)) from None
-        if base_dir is not None:
-            config = _with_paths(config, base_dir)
-        return config
+            raise _as_campaign_error(exc) from None
 
     @classmethod
     def from_toml(cls, path: str | Path, *, defaults: ValidateConfig | None = None) -> CampaignConfig:
@@ -214,21 +240,43 @@ class CampaignConfig:
 
     def run_keys(self, targets: Sequence[int]) -> list[RunKey]:
         """Every run of the campaign for the given (resolved) targets, in a fixed order."""
+        v = self.validate
         return [
-            RunKey(int(t), s, k, strategy, norm, float(eps))
-            for t in targets for strategy in self.strategies for norm in self.norms for eps in self.epsilons
-            for s in self.starts for k in self.lengths
+            RunKey(int(t), s, k, strategy, norm, float(budget))
+            for t in targets for strategy in self.strategies for norm in self.norms
+            for budget in self.attack_budgets for s in v.starts for k in v.lengths
         ]
 
 
-#: The systems under test a campaign can run (``track.tracker`` values).
-TRACKERS: tuple[str, ...] = ("paper", "multi")
+def _renamed_validate_keys() -> dict[str, str]:
+    prefix = "validate."
+    return {old.removeprefix(prefix): new.removeprefix(prefix) for old, new in RENAMED_KEYS.items()
+            if old.startswith(prefix)}
 
 
-def _with_paths(config: CampaignConfig, base_dir: Path) -> CampaignConfig:
-    import dataclasses
+def _own_keys(own: dict[str, Any]) -> dict[str, Any]:
+    """The campaign's own keys from a file's table, typed (``targets``: a list or a number)."""
+    out: dict[str, Any] = {}
+    targets = own.get("targets")
+    if isinstance(targets, bool) or not isinstance(targets, (int, list)):
+        raise ValueError("campaign: targets is required: a list of vehicle ids or a number of targets to "
+                         f"sample, got {targets!r}")
+    if isinstance(targets, int):
+        _require(targets >= 1, "targets", f"(a number of targets to sample) must be >= 1, got {targets}")
+        out["sample_targets"] = targets
+    else:
+        out["targets"] = parse_value(CampaignConfig, "targets", targets, key="targets")
+    for name in ("scene", "models", "start_frame", "seed", "trackers"):
+        if name in own:
+            out[name] = parse_value(CampaignConfig, name, own[name], key=name)
+    return out
 
+
+def _with_paths(config: CampaignConfig, base_dir: Path | None) -> CampaignConfig:
     from wamival.plugins import is_function_spec
+
+    if base_dir is None:
+        return config
 
     def resolve(p: str | None) -> str | None:
         return None if p is None else str(p if Path(p).is_absolute() else Path(base_dir) / p)
@@ -257,8 +305,9 @@ def eligible_targets(truths: Mapping[int, GroundTruth], *, start_frame: int, ste
 
 def resolve_targets(config: CampaignConfig, truths: Mapping[int, GroundTruth]) -> tuple[int, ...]:
     """The campaign's target ids: the listed ones (each checked to be eligible) or a seeded sample."""
-    eligible = eligible_targets(truths, start_frame=config.first_frame, steps=config.steps)
-    last = config.first_frame + config.steps - 1
+    steps = config.validate.steps
+    eligible = eligible_targets(truths, start_frame=config.first_frame, steps=steps)
+    last = config.first_frame + steps - 1
     if config.targets:
         bad = [t for t in config.targets if t not in eligible]
         _require(not bad, "targets",
@@ -303,19 +352,16 @@ def validate_campaign(
             raise NotADirectoryError(
                 f"campaign: {name} {value} is not a directory; give the {name} directory"
             )
-    if "l0" in config.norms:
-        _require(max(config.epsilons) <= 1, "epsilons",
-                 f"must be <= 1 with the l0 norm (under l0 epsilon_0 is the fraction of a window's elements "
-                 f"that may change), got {max(config.epsilons)}")
-    s_max, k_max = max(config.starts), max(config.lengths)
-    _require(s_max + k_max - 1 <= config.steps, "starts/lengths",
+    steps = config.validate.steps
+    s_max, k_max = max(config.validate.starts), max(config.validate.lengths)
+    _require(s_max + k_max - 1 <= steps, "starts/lengths",
              f"reach beyond the track: Test(s={s_max}, k={k_max}) attacks steps {s_max}..{s_max + k_max - 1} "
-             f"but tracks have steps = {config.steps}; lower the largest s or k or raise steps")
-    last = config.first_frame + config.steps - 1
+             f"but tracks have steps = {steps}; lower the largest s or k or raise steps")
+    last = config.first_frame + steps - 1
     _require(config.first_frame <= n_frames, "start_frame", f"= {config.first_frame} is after the scene's "
              f"last frame {n_frames}")
     _require(last <= n_frames, "steps",
-             f"= {config.steps} from frame {config.first_frame} needs frames up to "
+             f"= {steps} from frame {config.first_frame} needs frames up to "
              f"{last} but the scene has {n_frames}; lower steps or start_frame")
     if truths is None:
         return None

@@ -3,13 +3,13 @@
 Layout
 ------
 ``runs``
-    One row per run, keyed by (target, s, k, strategy, norm, epsilon). Result columns: ``ok``,
+    One row per run, keyed by (target, s, k, strategy, norm, attack_budget). Result columns: ``ok``,
     ``error`` (text of a failed run), the four distances (``dist_sum``, ``dist_mean``, ``dist_max``,
     ``dist_count``), ``steps``, the halts (``original_halted``, ``attacked_halted`` and their steps),
     ``distance`` (the one the verdicts use), ``thresholds`` and ``violated`` (JSON lists, one verdict
     per threshold E), the perturbation norms ``linf``, ``l2``, ``l0``, ``n_perturbed``, ``coverage``,
     ``wall_s``, ``finished_at`` (UTC), and ``tracks``: a JSON blob with both tracks, the per-step
-    distances, the same-location epsilon and the record's ``extra`` results.
+    distances, the same-location distance and the record's ``extra`` results.
 ``meta``
     ``config`` (the campaign configuration as canonical JSON: sorted keys, no spaces), ``config_hash``
     (its SHA-256), ``wamival_version``, ``schema_version`` and ``created_at``.
@@ -35,10 +35,11 @@ from wamival.io import canonical_json, config_hash, plain_values
 from wamival.validate.distance import TrackDistances
 from wamival.validate.records import RunKey, RunRecord
 
-SCHEMA_VERSION = 1
+#: 2: the key column ``epsilon`` renamed ``attack_budget``.
+SCHEMA_VERSION = 2
 #: The store's file name inside a campaign's output directory.
 STORE_FILENAME = "results.sqlite"
-KEY_COLUMNS: tuple[str, ...] = ("target", "s", "k", "strategy", "norm", "epsilon")
+KEY_COLUMNS: tuple[str, ...] = ("target", "s", "k", "strategy", "norm", "attack_budget")
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -48,7 +49,7 @@ CREATE TABLE IF NOT EXISTS runs (
     k INTEGER NOT NULL,
     strategy TEXT NOT NULL,
     norm TEXT NOT NULL,
-    epsilon REAL NOT NULL,
+    attack_budget REAL NOT NULL,
     ok INTEGER NOT NULL,
     error TEXT,
     dist_sum REAL,
@@ -71,7 +72,7 @@ CREATE TABLE IF NOT EXISTS runs (
     wall_s REAL NOT NULL,
     finished_at TEXT NOT NULL,
     tracks TEXT NOT NULL,
-    PRIMARY KEY (target, s, k, strategy, norm, epsilon)
+    PRIMARY KEY (target, s, k, strategy, norm, attack_budget)
 );
 """
 
@@ -275,13 +276,13 @@ def _row_from_record(r: RunRecord) -> dict[str, Any]:
         "original": None if r.original is None else r.original.tolist(),
         "attacked": None if r.attacked is None else r.attacked.tolist(),
         "per_step": None if d is None else list(d.per_step),
-        "same_location_px": None if d is None else d.epsilon,
+        "same_location_px": None if d is None else d.same_location_px,
         "extra": plain_values(r.extra),
     }
     k = r.key
     return {
         "target": int(k.target), "s": int(k.s), "k": int(k.k), "strategy": k.strategy, "norm": k.norm,
-        "epsilon": float(k.epsilon),
+        "attack_budget": float(k.attack_budget),
         "ok": int(r.ok), "error": r.error,
         "dist_sum": None if d is None else d.sum,
         "dist_mean": None if d is None else d.mean,
@@ -315,7 +316,7 @@ def _record_from_row(row: Mapping[str, Any]) -> RunRecord:
     if row["ok"]:
         distances = TrackDistances(
             sum=row["dist_sum"], mean=row["dist_mean"], max=row["dist_max"], count=row["dist_count"],
-            epsilon=blob["same_location_px"], steps=row["steps"], per_step=tuple(blob["per_step"]),
+            same_location_px=blob["same_location_px"], steps=row["steps"], per_step=tuple(blob["per_step"]),
             original_halt_step=row["original_halt_step"], attacked_halt_step=row["attacked_halt_step"],
         )
     return RunRecord(

@@ -10,9 +10,9 @@ from wamival.validate.analysis import ConvergenceSummary, MonotonicitySummary, S
 
 
 def setting_label(setting: Setting) -> str:
-    """A setting (strategy, norm, epsilon_0) in a few words, e.g. ``miss linf eps=0.1``."""
-    strategy, norm, epsilon = setting
-    return f"{strategy} {norm} eps={epsilon:g}"
+    """A setting (strategy, norm, attack budget) in a few words, e.g. ``miss linf budget 0.1``."""
+    strategy, norm, attack_budget = setting
+    return f"{strategy} {norm} budget {attack_budget:g}"
 
 
 def _interval_text(low: float, high: float, confidence: float) -> str:
@@ -22,7 +22,7 @@ def _interval_text(low: float, high: float, confidence: float) -> str:
 def q1_sentence(summary: ConvergenceSummary) -> str:
     """Q1 answered in words for one setting."""
     label = setting_label(summary.setting)
-    eps = f"{summary.epsilon:g} px"
+    eps = f"{summary.same_location_px:g} px"
     if summary.deviated == 0:
         return (f"Q1 ({label}): none of the {summary.runs} attacked tracks deviated from the original by "
                 f"more than {eps}, so there was no deficit to absorb.")

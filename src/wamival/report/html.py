@@ -227,11 +227,12 @@ def _answers(page: _Page, a: Analysis, records: Sequence[RunRecord]) -> None:
         page.add(f'<p class="answer">{html.escape(q1_sentence(q1))}</p>')
         page.add(f'<p class="answer">{html.escape(q2_sentence(q2))}</p>')
     for q1 in a.convergence:
-        cases = [c for c in a.convergence_cases if (c.key.strategy, c.key.norm, c.key.epsilon) == q1.setting]
+        cases = [c for c in a.convergence_cases
+                 if (c.key.strategy, c.key.norm, c.key.attack_budget) == q1.setting]
         png = plots.convergence_png(
             cases,
             [by_key[c.key].distances.per_step for c in cases],
-            epsilon=q1.epsilon,
+            same_location_px=q1.same_location_px,
             title=f"Q1: distance per step ({setting_label(q1.setting)})",
         )
         page.add(
@@ -280,7 +281,7 @@ def _answers(page: _Page, a: Analysis, records: Sequence[RunRecord]) -> None:
         "k",
         "strategy",
         "norm",
-        "epsilon",
+        "attack_budget",
         "deviated",
         "converged",
         "convergence step",
@@ -295,7 +296,7 @@ def _answers(page: _Page, a: Analysis, records: Sequence[RunRecord]) -> None:
             c.key.k,
             c.key.strategy,
             c.key.norm,
-            c.key.epsilon,
+            c.key.attack_budget,
             int(c.deviated),
             int(c.converged),
             c.convergence_step,
@@ -350,7 +351,7 @@ def _violations(page: _Page, a: Analysis) -> None:
             [
                 "strategy",
                 "norm",
-                "epsilon",
+                "attack_budget",
                 "distance",
                 "threshold",
                 "violated",
@@ -392,7 +393,8 @@ def _heat_maps(page: _Page, a: Analysis) -> None:
                     )
     page.add(
         page.csv(
-            "heat_maps.csv", ["strategy", "norm", "epsilon", "distance", "s", "k", "mean", "targets"], rows
+            "heat_maps.csv", ["strategy", "norm", "attack_budget", "distance", "s", "k", "mean", "targets"],
+            rows,
         )
     )
 
@@ -434,7 +436,8 @@ def _monotonicity(page: _Page, a: Analysis) -> None:
     page.add(
         page.csv(
             "monotonicity.csv",
-            ["strategy", "norm", "epsilon", "target", "s", "k", "distance", "value_k", "value_k_plus_1"],
+            ["strategy", "norm", "attack_budget", "target", "s", "k", "distance", "value_k",
+             "value_k_plus_1"],
             csv_rows,
         )
     )
@@ -458,7 +461,7 @@ def _coverage(page: _Page, a: Analysis, records: Sequence[RunRecord]) -> None:
     page.add(
         page.csv(
             "coverage.csv",
-            ["strategy", "norm", "epsilon", "runs", "mean", "min", "max"],
+            ["strategy", "norm", "attack_budget", "runs", "mean", "min", "max"],
             [[*c.setting, c.runs, c.mean, c.minimum, c.maximum] for c in a.coverage],
         )
     )
@@ -484,7 +487,7 @@ def _tracks(
                 for r in records
                 if r.ok
                 and r.key.target == target
-                and (r.key.strategy, r.key.norm, r.key.epsilon) == setting
+                and (r.key.strategy, r.key.norm, r.key.attack_budget) == setting
                 and (not chosen or (r.key.s, r.key.k) in chosen)
             ]
             if not mine:
@@ -519,7 +522,7 @@ def _runs(page: _Page, records: Sequence[RunRecord]) -> None:
         "k",
         "strategy",
         "norm",
-        "epsilon",
+        "attack_budget",
         "ok",
         *DISTANCES,
         "steps",
@@ -551,7 +554,7 @@ def _runs(page: _Page, records: Sequence[RunRecord]) -> None:
                 r.key.k,
                 r.key.strategy,
                 r.key.norm,
-                r.key.epsilon,
+                r.key.attack_budget,
                 int(r.ok),
                 *values,
                 r.distance,

@@ -145,9 +145,10 @@ def tracks_png(
 
 
 def convergence_png(
-    cases: Sequence[ConvergenceCase], per_step: Sequence[Sequence[float]], *, epsilon: float, title: str = ""
+    cases: Sequence[ConvergenceCase], per_step: Sequence[Sequence[float]], *, same_location_px: float,
+    title: str = "",
 ) -> bytes:
-    """Per-step distance after the attack, one line per run (Q1), with the epsilon line.
+    """Per-step distance after the attack, one line per run (Q1), with the same-location line.
 
     The x axis is the step relative to the last attacked step (1 = the first step after the attack).
     """
@@ -158,7 +159,8 @@ def convergence_png(
         rel = np.arange(1, d.size + 1) - case.key.last_attacked_step
         colour = ORIGINAL_COLOUR if case.converged else ATTACKED_COLOUR
         ax.plot(rel, d, "-", color=colour, lw=0.8, alpha=0.5)
-    ax.axhline(epsilon, color="black", ls="--", lw=1.0, label=f"epsilon = {epsilon:g} px")
+    ax.axhline(same_location_px, color="black", ls="--", lw=1.0,
+               label=f"same location: {same_location_px:g} px")
     ax.axvline(0.5, color="grey", ls=":", lw=1.0)
     ax.set_xlabel("steps after the last attacked step")
     ax.set_ylabel("distance to the original (px)")

@@ -25,13 +25,14 @@ Strategies
 
 Budget and quantisation
 -----------------------
-The budget epsilon_0 is in the CNNs' normalised input space, ``window / 255`` in [0, 1]: L_inf and
-L_2 in those units, L_0 as the fraction of the window's elements that may change (in (0, 1]; the
-engine gets ``max(1, floor(epsilon * elements))`` elements), so one epsilon is meaningful under every
-norm and the reported ``l0`` is that fraction too. The engine returns a float window; it is
-re-quantised to uint8 grey levels (what an attacker of the 8-bit imagery can write) by rounding, then
-projected back into the budget (L_inf: clipped to ``floor(255 * epsilon)`` levels; L_2: rounded
-towards the clean value when rounding left the ball). The goal is checked again on the quantised window
+The attack budget epsilon_0 (``validate.attack_budget``) is in the CNNs' normalised input space,
+``window / 255`` in [0, 1]: L_inf and L_2 in those units, L_0 as the fraction of the window's elements
+that may change (in (0, 1]; the engine gets ``max(1, floor(attack_budget * elements))`` elements), so
+one budget is meaningful under every norm and the reported ``l0`` is that fraction too. The engine
+returns a float window; it is re-quantised to uint8 grey levels (what an attacker of the 8-bit imagery
+can write) by rounding, then projected back into the budget (L_inf: clipped to
+``floor(255 * attack_budget)`` levels; L_2: rounded towards the clean value when rounding left the
+ball). The goal is checked again on the quantised window
 and the search repeated once with a larger margin when rounding undid it. The replay runs the CNNs on
 the quantised windows, so what is measured is what the uint8 input does; the norms reported are those
 of the quantised perturbation.
@@ -259,30 +260,34 @@ def engine_for(norm: str, engine: str = "auto") -> str:
 class Adversary:
     """The networks wrapped for the test generator, the engine, and the coverage criteria.
 
+    Every setting left out (None) is the configuration's: ``norm``, ``attack_budget``, ``engine`` and
+    ``criterion`` from ``config.validate``; ``steps``, ``time_limit``, ``margin`` and ``seed`` from
+    ``config.adversary`` (:class:`~wamival.config.AdversaryConfig`). After construction they hold the
+    values in use.
+
     Parameters
     ----------
     models : DetectorModels
     config : Config
-    norm : str
+    norm : str, optional
         ``linf``, ``l2`` or ``l0``.
-    epsilon : float
-        The budget epsilon_0 in the normalised input space (``window / 255``); under L_0 a number of
-        window elements (>= 1).
-    engine : str
+    attack_budget : float, optional
+        The budget epsilon_0 in the normalised input space (``window / 255``); under L_0 the fraction of
+        a window's elements that may change (in (0, 1]).
+    engine : str, optional
         ``auto``, ``gradient``, ``lp`` or ``l0``.
-    criterion : str
+    criterion : str, optional
         The coverage criterion measured on the perturbed windows (``nc`` or an MC/DC kind).
-    steps : int
+    steps : int, optional
         Gradient steps per search.
-    time_limit : float
+    time_limit : float, optional
         Seconds per search of the LP engine. Its goals here constrain the output layer, so the LP
-        encodes the whole network over the whole window; on this 2-core machine it rarely finishes
-        within 10 s per window, and such a window is left clean with the engine's reason (the gradient
-        engine, the default under L_inf, takes well under a second).
-    margin : float
+        encodes the whole network over the whole window and often does not finish within the limit;
+        such a window is left clean with the engine's reason (BENCHMARKS.md gives the figures).
+    margin : float, optional
         Logit margin by which the search aims to meet a goal (doubled on the one retry after
         quantisation); the quantised window must meet it by half this margin.
-    seed : int
+    seed : int, optional
     wrappers : dict of str to ModelWrapper, optional
         ``"dr"`` / ``"lp"`` -> the wrapper of that network of ``models`` (input shape from
         ``config.cnn``), filled on first use. Several adversaries of the same models and configuration
@@ -292,24 +297,33 @@ class Adversary:
 
     models: DetectorModels
     config: Config
-    norm: str
-    epsilon: float
-    engine: str = "auto"
-    criterion: str = "nc"
-    steps: int = 50
-    time_limit: float = 5.0
-    margin: float = 0.25
-    seed: int = 0
+    norm: str | None = None
+    attack_budget: float | None = None
+    engine: str | None = None
+    criterion: str | None = None
+    steps: int | None = None
+    time_limit: float | None = None
+    margin: float | None = None
+    seed: int | None = None
     wrappers: dict[str, ModelWrapper] = field(default_factory=dict, repr=False, compare=False)
     _criteria: dict[str, Criterion] = field(default_factory=dict, init=False, repr=False)
     _engine: Engine | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
-        if not self.epsilon > 0:
-            raise ValueError(f"epsilon must be > 0, got {self.epsilon}")
-        if self.norm == "l0" and self.epsilon > 1:
-            raise ValueError(f"under l0 epsilon is the fraction of a window's elements that may change and "
-                             f"must be <= 1, got {self.epsilon}")
+        v, a = self.config.validate, self.config.adversary
+        self.norm = v.norm if self.norm is None else self.norm
+        self.attack_budget = float(v.attack_budget if self.attack_budget is None else self.attack_budget)
+        self.engine = v.engine if self.engine is None else self.engine
+        self.criterion = v.criterion if self.criterion is None else self.criterion
+        self.steps = a.steps if self.steps is None else self.steps
+        self.time_limit = a.time_limit_s if self.time_limit is None else self.time_limit
+        self.margin = a.margin if self.margin is None else self.margin
+        self.seed = a.seed if self.seed is None else self.seed
+        if not self.attack_budget > 0:
+            raise ValueError(f"attack budget must be > 0, got {self.attack_budget}")
+        if self.norm == "l0" and self.attack_budget > 1:
+            raise ValueError(f"under l0 the attack budget is the fraction of a window's elements that may "
+                             f"change and must be <= 1, got {self.attack_budget}")
         if self.criterion not in ADVERSARY_CRITERIA:
             raise ValueError(f"coverage criterion must be one of {', '.join(ADVERSARY_CRITERIA)}, "
                              f"got {self.criterion!r}")
@@ -363,9 +377,9 @@ class Adversary:
         clean = clean_u8.astype(np.float64)
         delta = np.rint(candidate.astype(np.float64) * 255.0 - clean)
         if self.norm == "linf":
-            levels = np.floor(self.epsilon * 255.0 + 1e-9)
+            levels = np.floor(self.attack_budget * 255.0 + 1e-9)
             delta = np.clip(delta, -levels, levels)
-        elif self.norm == "l2" and np.linalg.norm(delta) / 255.0 > self.epsilon:
+        elif self.norm == "l2" and np.linalg.norm(delta) / 255.0 > self.attack_budget:
             delta = np.trunc(candidate.astype(np.float64) * 255.0 - clean)
         return np.clip(clean + delta, 0, 255).astype(np.uint8)
 
@@ -386,9 +400,9 @@ class Adversary:
         for _ in range(2):
             goal = self.goal(attack, clean, margin)
             cond = goal.conditions()[0]
-            budget = self.epsilon
+            budget = self.attack_budget
             if self.norm == "l0":
-                budget = float(max(1, int(np.floor(self.epsilon * clean.size + 1e-9))))
+                budget = float(max(1, int(np.floor(self.attack_budget * clean.size + 1e-9))))
             result = self._engine.search(wrapper, goal, cond, clean, norm=self.norm, epsilon=budget)
             if result.candidate is None:
                 return None, result.reason

@@ -4,14 +4,14 @@ The figures are computed here; their words (the Q1 / Q2 answers, the labels) are
 (:mod:`wamival.report.answers`).
 
 Every figure is computed from the successful runs (failed runs are counted apart) and grouped by the
-attack *setting* (strategy, norm, epsilon_0):
+attack *setting* (strategy, norm, attack budget epsilon_0):
 
 - **heat maps**: for each track distance, the mean over targets at each (s, k) of the grid;
 - **violation rate**: the fraction of (target, s, k) cases whose verdict distance exceeds E, with a
   binomial confidence interval (Wilson score or Clopper-Pearson);
-- **Q1, convergence**: an attacked track *deviated* when some step is farther than epsilon
-  (``same_location_px``) from the original; it *converged* when, after the last attacked step
-  s + k - 1, there is a step c from which every distance is <= epsilon; ``c - (s + k - 1)`` is the
+- **Q1, convergence**: an attacked track *deviated* when some step is farther than the same-location
+  distance (``same_location_px``) from the original; it *converged* when, after the last attacked step
+  s + k - 1, there is a step c from which every distance is <= same_location_px; ``c - (s + k - 1)`` is the
   number of steps it took. The distance at the last step is set against the maximum;
 - **Q2, monotonicity in k**: for the same target, s and setting, how often Test(s, k+1) deviates
   less than Test(s, k) under the verdict distance (the paper found Test(9, 2) > Test(9, 3)). "Less"
@@ -37,7 +37,7 @@ from wamival.validate.records import RunKey, RunRecord
 from wamival.vocab import DISTANCES, INTERVALS
 
 Setting = tuple[str, str, float]
-"""(strategy, norm, epsilon_0) of a group of runs."""
+"""(strategy, norm, attack budget epsilon_0) of a group of runs."""
 
 #: Q2: Test(s, k+1) deviates less than Test(s, k) only when lower by more than this (px for sum, mean
 #: and max; steps for count); see the module notes.
@@ -151,7 +151,7 @@ class ConvergenceSummary:
     """Q1 over the runs of one setting."""
 
     setting: Setting
-    epsilon: float
+    same_location_px: float
     runs: int
     deviated: int
     judged: int
@@ -246,7 +246,7 @@ class Analysis:
 
 
 def setting_of(key: RunKey) -> Setting:
-    return (key.strategy, key.norm, float(key.epsilon))
+    return (key.strategy, key.norm, float(key.attack_budget))
 
 
 def heat_map(records: Sequence[RunRecord], *, setting: Setting, distance: str) -> HeatMap:
@@ -267,12 +267,12 @@ def heat_map(records: Sequence[RunRecord], *, setting: Setting, distance: str) -
     return HeatMap(setting, distance, starts, lengths, mean, count)
 
 
-def convergence_case(record: RunRecord, *, epsilon: float | None = None) -> ConvergenceCase:
-    """Q1 for one successful run; ``epsilon`` defaults to the run's same-location epsilon."""
+def convergence_case(record: RunRecord, *, same_location_px: float | None = None) -> ConvergenceCase:
+    """Q1 for one successful run; ``same_location_px`` defaults to the run's own (its count's)."""
     if not record.ok:
         raise ValueError(f"{record.key.label()} failed; it has no tracks to judge")
     d = np.asarray(record.distances.per_step)
-    eps = record.distances.epsilon if epsilon is None else epsilon
+    eps = record.distances.same_location_px if same_location_px is None else same_location_px
     n = d.size
     end = record.key.last_attacked_step  # 1-based; steps after it are end+1 .. n
     deviated = bool(np.any(d > eps))
@@ -289,7 +289,7 @@ def convergence_case(record: RunRecord, *, epsilon: float | None = None) -> Conv
 
 
 def _convergence_summary(setting: Setting, cases: list[ConvergenceCase], records: list[RunRecord],
-                         epsilon: float, confidence: float, method: str) -> ConvergenceSummary:
+                         same_location_px: float, confidence: float, method: str) -> ConvergenceSummary:
     deviated = [c for c in cases if c.deviated]
     judged = [c for c in deviated if c.judged]
     converged = [c for c in judged if c.converged]
@@ -297,7 +297,8 @@ def _convergence_summary(setting: Setting, cases: list[ConvergenceCase], records
                  if judged else (math.nan, math.nan))
     steps = [c.steps_to_converge for c in converged]
     return ConvergenceSummary(
-        setting=setting, epsilon=epsilon, runs=len(cases), deviated=len(deviated), judged=len(judged),
+        setting=setting, same_location_px=same_location_px, runs=len(cases), deviated=len(deviated),
+        judged=len(judged),
         converged=len(converged), low=low, high=high,
         median_steps=float(np.median(steps)) if steps else None, max_steps=max(steps) if steps else None,
         mean_last_over_max=float(np.mean([c.last_over_max for c in deviated])) if deviated else None,
@@ -348,15 +349,15 @@ def analyse(
     *,
     distance: str | None = None,
     thresholds: Sequence[float] | None = None,
-    epsilon: float | None = None,
+    same_location_px: float | None = None,
     confidence: float = 0.95,
     method: str = "wilson",
     q2_tolerance: float = Q2_TOLERANCE,
 ) -> Analysis:
     """Analyse a campaign's run records (e.g. ``store.records()``).
 
-    ``distance`` and ``thresholds`` default to those the runs' verdicts used; ``epsilon`` (Q1's
-    same-location threshold, pixels) to each run's own; ``q2_tolerance`` is the drop below which Q2
+    ``distance`` and ``thresholds`` default to those the runs' verdicts used; ``same_location_px``
+    (Q1's same-location distance, pixels) to each run's own; ``q2_tolerance`` is the drop below which Q2
     does not count a pair as deviating less (see :func:`monotonicity`).
     """
     records = list(records)
@@ -388,9 +389,10 @@ def analyse(
     cases = []
     summaries = []
     for st in settings:
-        mine = [convergence_case(r, epsilon=epsilon) for r in by_setting[st]]
+        mine = [convergence_case(r, same_location_px=same_location_px) for r in by_setting[st]]
         cases.extend(mine)
-        eps = epsilon if epsilon is not None else by_setting[st][0].distances.epsilon
+        eps = (same_location_px if same_location_px is not None
+               else by_setting[st][0].distances.same_location_px)
         summaries.append(_convergence_summary(st, mine, by_setting[st], eps, confidence, method))
     mono = tuple(monotonicity(good, setting=st, distance=distance, confidence=confidence, method=method,
                               tolerance=q2_tolerance)

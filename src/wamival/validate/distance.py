@@ -1,10 +1,11 @@
 """Location and track distances (DESIGN.md section 3).
 
-dist_loc(l1, l2) is the Euclidean distance; two locations are *the same* when they are within
-epsilon (``validate.same_location_px``) of each other. Between an original track r = l_1 .. l_n and an
+dist_loc(l1, l2) is the Euclidean distance; two locations are *the same* when they are within the
+same-location distance (``validate.same_location_px``, the paper's epsilon of dist_loc) of each other.
+Between an original track r = l_1 .. l_n and an
 attacked track r' = l'_1 .. l'_m four track distances are defined over the per-step distances
-d_t = dist_loc(l_t, l'_t): their sum, their mean, their maximum, and the epsilon-count (the number of
-steps with d_t > epsilon).
+d_t = dist_loc(l_t, l'_t): their sum, their mean, their maximum, and the count (the number of steps
+with d_t > same_location_px).
 
 Rule for tracks that halt early
 -------------------------------
@@ -64,9 +65,9 @@ class TrackDistances:
     sum, mean, max : float
         Sum, mean and maximum of the per-step location distances, in pixels.
     count : int
-        Number of steps whose location distance exceeds ``epsilon``.
-    epsilon : float
-        The same-location threshold used for ``count``, in pixels.
+        Number of steps whose location distance exceeds ``same_location_px``.
+    same_location_px : float
+        The same-location distance used for ``count``, in pixels.
     steps : int
         Number of compared steps (the original's locations up to its halt).
     per_step : tuple of float
@@ -80,7 +81,7 @@ class TrackDistances:
     mean: float
     max: float
     count: int
-    epsilon: float
+    same_location_px: float
     steps: int
     per_step: tuple[float, ...]
     original_halt_step: int | None
@@ -123,7 +124,7 @@ def track_distances(
     original: np.ndarray,
     attacked: np.ndarray,
     *,
-    epsilon: float,
+    same_location_px: float,
     original_halt_step: int | None = None,
     attacked_halt_step: int | None = None,
 ) -> TrackDistances:
@@ -133,8 +134,8 @@ def track_distances(
     ----------
     original, attacked : array_like of shape (n, 2) and (m, 2), float
         The tracks' locations (x, y) in pixels, one row per step from step 1; n, m >= 1.
-    epsilon : float
-        Same-location threshold in pixels (> 0), for the epsilon-count.
+    same_location_px : float
+        The distance within which two locations are the same, in pixels (> 0), for the count.
     original_halt_step, attacked_halt_step : int, optional
         1-based step at which the tracker halted (its last location); locations after it are ignored.
         A track with fewer rows than the original's compared steps counts as halted at its last row.
@@ -143,8 +144,8 @@ def track_distances(
     -------
     TrackDistances
     """
-    if not epsilon > 0:
-        raise ValueError(f"epsilon must be > 0 pixels, got {epsilon!r}")
+    if not same_location_px > 0:
+        raise ValueError(f"same_location_px must be > 0 pixels, got {same_location_px!r}")
     ref = _track(original, "original", original_halt_step)
     att = _track(attacked, "attacked", attacked_halt_step)
     n = ref.shape[0]
@@ -159,8 +160,8 @@ def track_distances(
         sum=float(d.sum()),
         mean=float(d.sum() / n),
         max=float(d.max()),
-        count=int(np.count_nonzero(d > epsilon)),
-        epsilon=float(epsilon),
+        count=int(np.count_nonzero(d > same_location_px)),
+        same_location_px=float(same_location_px),
         steps=n,
         per_step=tuple(float(v) for v in d),
         original_halt_step=None if original_halt_step is None else int(original_halt_step),

@@ -1,6 +1,6 @@
 """The record of one campaign run: its key (which Test(s, k) under which attack) and its results.
 
-A run is Test(s, k) on one target track with one strategy, norm and budget epsilon_0. Its result holds
+A run is Test(s, k) on one target track with one strategy, norm and attack budget epsilon_0. Its result holds
 both tracks, the four track distances, the verdict for each threshold E, the perturbation norms, the
 coverage the generated tests reached, its wall time, and, for a run that failed, the error text
 instead of results. Steps s are 1-based steps of the target's track.
@@ -35,8 +35,8 @@ class RunKey:
         ``miss``, ``decoy`` or ``shift``.
     norm : str
         ``linf``, ``l2`` or ``l0``: the norm of the perturbation budget.
-    epsilon : float
-        The budget epsilon_0 (> 0) under ``norm``.
+    attack_budget : float
+        The attack budget epsilon_0 (> 0) under ``norm``.
     """
 
     target: int
@@ -44,7 +44,7 @@ class RunKey:
     k: int
     strategy: str
     norm: str
-    epsilon: float
+    attack_budget: float
 
     def __post_init__(self) -> None:
         if self.s < 1 or self.k < 1:
@@ -55,8 +55,8 @@ class RunKey:
             )
         if self.norm not in NORMS:
             raise ValueError(f"run key: norm must be one of {', '.join(NORMS)}, got {self.norm!r}")
-        if not self.epsilon > 0:
-            raise ValueError(f"run key: epsilon must be > 0, got {self.epsilon!r}")
+        if not self.attack_budget > 0:
+            raise ValueError(f"run key: attack_budget must be > 0, got {self.attack_budget!r}")
 
     @property
     def last_attacked_step(self) -> int:
@@ -64,7 +64,8 @@ class RunKey:
 
     def label(self) -> str:
         """A short human-readable name, e.g. ``target 3 Test(9,2) miss linf 0.1``."""
-        return f"target {self.target} Test({self.s},{self.k}) {self.strategy} {self.norm} {self.epsilon:g}"
+        return (f"target {self.target} Test({self.s},{self.k}) {self.strategy} {self.norm} "
+                f"{self.attack_budget:g}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -155,7 +156,7 @@ class RunRecord:
     ) -> RunRecord:
         """Compute the distances and verdicts of two tracks; ``results`` fill the other fields."""
         d = track_distances(
-            original, attacked, epsilon=same_location_px,
+            original, attacked, same_location_px=same_location_px,
             original_halt_step=original_halt_step, attacked_halt_step=attacked_halt_step,
         )
         return cls(

@@ -75,7 +75,7 @@ def run_test(
     t0 = time.perf_counter()
     adv, strat = adversary, strategy
     models, config = adv.models, adv.config
-    key = RunKey(int(target), int(s), int(k), strat.name, adv.norm, float(adv.epsilon))
+    key = RunKey(int(target), int(s), int(k), strat.name, adv.norm, float(adv.attack_budget))
     if s + k - 1 > cache.steps:
         raise ValueError(f"Test(s={s}, k={k}) attacks steps {s}..{s + k - 1} but the tracks have "
                          f"{cache.steps} steps; lower s or k")

@@ -25,9 +25,10 @@ def _write(path, text):
 
 def test_defaults_are_the_papers_grid(dirs):
     config = CampaignConfig.from_dict({"scene": str(dirs / "scene"), "targets": 4})
-    assert config.steps == 30
-    assert config.starts == tuple(range(5, 21)) and config.lengths == (1, 2, 3, 4)
-    assert config.strategies == ("miss",) and config.norms == ("linf",)
+    assert config.validate == ValidateConfig() and config.axes == ()
+    assert config.validate.steps == 30
+    assert config.validate.starts == tuple(range(5, 21)) and config.validate.lengths == (1, 2, 3, 4)
+    assert config.strategies == ("miss",) and config.norms == ("linf",) and config.attack_budgets == (0.1,)
     assert config.sample_targets == 4 and config.targets == ()
     assert len(config.run_keys([7, 9])) == 2 * 16 * 4
     validate_campaign(config, n_frames=30)
@@ -36,8 +37,10 @@ def test_defaults_are_the_papers_grid(dirs):
 def test_defaults_follow_the_validate_section(dirs):
     validate = ValidateConfig(steps=12, starts=(2, 3), lengths=(1,), threshold=7.0, norm="l2")
     config = CampaignConfig.from_dict({"scene": "s", "targets": [1]}, defaults=validate)
-    assert (config.steps, config.starts, config.lengths, config.thresholds, config.norms) == (
+    v = config.validate
+    assert (v.steps, v.starts, v.lengths, config.thresholds, config.norms) == (
         12, (2, 3), (1,), (7.0,), ("l2",))
+    assert config.validate == validate
 
 
 def test_full_file_with_relative_paths(dirs):
@@ -51,16 +54,21 @@ starts = [5, 9]
 lengths = [1, 2, 3]
 strategies = ["miss", "decoy", "shift"]
 norms = ["linf", "l0"]
-epsilons = [0.05, 0.1]
+attack_budgets = [0.05, 0.1]
 thresholds = [10.0, 50.0]
 distance = "mean"
 same_location_px = 8.0
 seed = 3
+criterion = "ss"
 """)
     config = CampaignConfig.from_toml(path)
     assert config.scene == str(dirs / "scene") and config.models == str(dirs / "models")
     assert config.targets == (3, 8) and config.first_frame == 6
-    assert config.epsilons == (0.05, 0.1) and config.distance == "mean"
+    assert config.attack_budgets == (0.05, 0.1) and config.validate.distance == "mean"
+    assert config.axes == (("strategy", ("miss", "decoy", "shift")), ("norm", ("linf", "l0")),
+                           ("attack_budget", (0.05, 0.1)), ("threshold", (10.0, 50.0)))
+    assert config.validate == ValidateConfig(steps=20, starts=(5, 9), lengths=(1, 2, 3), distance="mean",
+                                             same_location_px=8.0, criterion="ss")
     assert len(config.run_keys(config.targets)) == 2 * 3 * 2 * 2 * 2 * 3
     validate_campaign(config, n_frames=25)
 
@@ -69,15 +77,28 @@ seed = 3
     ("text", "message"),
     [
         ('scene = "scene"\ntargets = 2\ncolour = "red"', r"unknown key\(s\) colour"),
-        ('scene = "scene"\ntargets = 2\nepsilons = [-0.1]', r"epsilon_0\) must be > 0, got -0.1"),
-        ('scene = "scene"\ntargets = 2\nepsilons = [0.0]', "must be > 0"),
-        ('scene = "scene"\ntargets = 2\nstarts = [0, 5]', r"starts \(s\) must be >= 1"),
-        ('scene = "scene"\ntargets = 2\nlengths = [0]', r"lengths \(k\) must be >= 1"),
-        ('scene = "scene"\ntargets = 2\nstrategies = ["mis"]', "unknown: mis"),
-        ('scene = "scene"\ntargets = 2\nnorms = ["l1"]', "unknown: l1"),
-        ('scene = "scene"\ntargets = 2\ndistance = "median"', "distance must be one of"),
+        ('scene = "scene"\ntargets = 2\nattack_budgets = [-0.1]',
+         r"campaign: attack_budgets = -0.1: validate.attack_budget \(epsilon_0\) must be > 0"),
+        ('scene = "scene"\ntargets = 2\nattack_budgets = [0.0]', "must be > 0"),
+        ('scene = "scene"\ntargets = 2\nnorms = ["l0"]\nattack_budgets = [0.1, 2.0]',
+         r"norms x attack_budgets = l0, 2.0: validate.attack_budget must be <= 1 with the l0 norm"),
+        ('scene = "scene"\ntargets = 2\nepsilons = [0.1]', "epsilons was renamed attack_budgets"),
+        ('scene = "scene"\ntargets = 2\nepsilon = 0.1', "epsilon was renamed attack_budget"),
+        ('scene = "scene"\ntargets = 2\nnorm = "l2"\nnorms = ["linf"]', "norms and norm are both given"),
+        ('scene = "scene"\ntargets = 2\nnorms = "linf"', "norms must be a list of norm values"),
+        ('scene = "scene"\ntargets = 2\nattack_budgets = ["a"]', "attack_budgets must be a number"),
+        ('scene = "scene"\ntargets = 2\nstarts = [0, 5]', "campaign: starts must be >= 1"),
+        ('scene = "scene"\ntargets = 2\nlengths = [0]', "campaign: lengths must be >= 1"),
+        ('scene = "scene"\ntargets = 2\nstrategies = ["mis"]', "strategies = mis: validate.strategy must be"),
+        ('scene = "scene"\ntargets = 2\nnorms = ["l1"]', "norms = l1: validate.norm must be linf, l2 or l0"),
+        ('scene = "scene"\ntargets = 2\ndistance = "median"', "campaign: distance must be sum, mean, max"),
         ('scene = "scene"\ntargets = 2\nsteps = "30"', "steps must be an integer"),
-        ('scene = "scene"\ntargets = 2\nthresholds = [-1.0]', r"thresholds \(E\) must be >= 0"),
+        ('scene = "scene"\ntargets = 2\nthresholds = [-1.0]', r"validate.threshold \(E\) must be >= 0"),
+        ('scene = "scene"\ntargets = 2\nengine = "pgd"', "campaign: engine must be auto or gradient"),
+        ('scene = "scene"\ntargets = 2\ncriterion = "kmnc"', "campaign: criterion must be nc, ss"),
+        ('scene = "scene"\ntargets = 2\nengine = "lp"\nnorms = ["linf", "l2"]',
+         "engine = lp does not search under l2"),
+        ('scene = "scene"\ntargets = 2\nseed = "x"', "seed must be an integer"),
         ('scene = "scene"\ntargets = 0', "must be >= 1"),
         ('scene = "scene"\ntargets = [4, 4]', "lists a vehicle id twice"),
         ('scene = "scene"', "targets is required"),

@@ -15,7 +15,7 @@ def test_a_campaign_worker_gives_the_records_of_fresh_runs_in_any_order(tiny_rep
     keys = [RunKey(10, 3, 2, "miss", "linf", 0.1), RunKey(11, 2, 3, "miss", "linf", 0.1),
             RunKey(10, 2, 1, "miss", "l2", 2.0)]
     fresh = {k: run_test(tiny_replay.cache, k.target, k.s, k.k, strategy=make_strategy(k.strategy),
-                         adversary=Adversary(tiny_replay.models, tiny_replay.config, k.norm, k.epsilon),
+                         adversary=Adversary(tiny_replay.models, tiny_replay.config, k.norm, k.attack_budget),
                          thresholds=(1.0, 20.0), distance="max") for k in keys}
     spec = WorkerSpec(str(tiny_replay.cache.directory), None, tiny_replay.config.to_dict(), threads=1)
     worker = load_worker(spec)
@@ -23,8 +23,6 @@ def test_a_campaign_worker_gives_the_records_of_fresh_runs_in_any_order(tiny_rep
     wrappers = dict(worker.wrappers)
     for order in (keys, keys[::-1]):
         for k in order:
-            task = CampaignTask(k, (1.0, 20.0), "max", tiny_replay.config.validate.same_location_px,
-                                "auto", "nc")
-            record = run_task(worker, task)
+            record = run_task(worker, CampaignTask(k, (1.0, 20.0)))
             assert record.same_results(fresh[k])
     assert all(worker.wrappers[n] is wrappers[n] for n in wrappers)

@@ -19,7 +19,7 @@ def make_record(target, s, k, offsets):
 
 
 def test_setting_label():
-    assert setting_label(SETTING) == "miss linf eps=0.1"
+    assert setting_label(SETTING) == "miss linf budget 0.1"
 
 
 def test_q2_names_the_largest_drop():
@@ -56,8 +56,8 @@ def test_q2_tolerance_is_said_in_steps_under_count():
 
 def test_q2_without_pairs():
     m = monotonicity([make_record(1, 2, 1, [0, 5, 0])], setting=SETTING, distance="max")
-    assert q2_sentence(m) == ("Q2 (miss linf eps=0.1): the grid has no pair Test(s, k), Test(s, k+1) of the "
-                              "same target to compare.")
+    assert q2_sentence(m) == ("Q2 (miss linf budget 0.1): the grid has no pair Test(s, k), Test(s, k+1) "
+                              "of the same target to compare.")
 
 
 def test_q1_says_how_many_converged_and_how_fast():
@@ -68,7 +68,7 @@ def test_q1_says_how_many_converged_and_how_fast():
         make_record(2, 2, 2, [0, 0.5, 0.2, 0, 0]),  # never deviates
     ]
     sentence = q1_sentence(analyse(records).convergence[0])
-    assert sentence.startswith("Q1 (miss linf eps=0.1): 3 of 4 attacked tracks deviated by more than 1 px")
+    assert sentence.startswith("Q1 (miss linf budget 0.1): 3 of 4 attacked tracks deviated by more than 1 px")
     assert "2 (67 %" in sentence and "median of 1.5 steps" in sentence and "(at most 2)" in sentence
     assert sentence.endswith("The tracker mostly absorbs the CNN's deficits.")
 

@@ -43,7 +43,7 @@ def test_report_command_writes_page_figures_and_tables(campaign_dir, capsys):
         assert base64.b64decode(src.split(",", 1)[1]).startswith(PNG_MAGIC)
     for href in re.findall(r'href="([^":]+)"', text):
         assert (index.parent / href).is_file(), href
-    assert "Q1 (miss linf eps=0.1)" in text and "Q2 (miss linf eps=0.1)" in text
+    assert "Q1 (miss linf budget 0.1)" in text and "Q2 (miss linf budget 0.1)" in text
     assert "target 2, Test(3,2) = 8.0 px &gt; Test(3,3) = 6.0 px" in text
     # the Q2 table: its rule, and the pair with one decimal and its drop
     assert "a pair counts when Test(s,k+1) is below Test(s,k) by more than 0.5 px" in text

@@ -20,7 +20,7 @@ def test_dist_loc_rejects_wrong_shape():
 
 def test_equal_tracks_have_zero_distance():
     track = np.array([[10.0, 20.0], [12.0, 21.0], [14.0, 22.5]])
-    d = track_distances(track, track.copy(), epsilon=1.0)
+    d = track_distances(track, track.copy(), same_location_px=1.0)
     assert (d.sum, d.mean, d.max, d.count, d.steps) == (0.0, 0.0, 0.0, 0, 3)
     assert not d.original_halted and not d.attacked_halted
 
@@ -29,7 +29,7 @@ def test_known_sum_mean_max_count():
     original = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [3.0, 0.0]])
     # offsets 0, 3-4-5 triangle (5), 12 along y, 2 along x
     attacked = np.array([[0.0, 0.0], [4.0, 4.0], [2.0, 12.0], [5.0, 0.0]])
-    d = track_distances(original, attacked, epsilon=4.0)
+    d = track_distances(original, attacked, same_location_px=4.0)
     assert d.per_step == (0.0, 5.0, 12.0, 2.0)
     assert d.sum == 19.0
     assert d.mean == 19.0 / 4
@@ -39,16 +39,16 @@ def test_known_sum_mean_max_count():
     assert d.violates(11.0, distance="max") and not d.violates(12.0, distance="max")
 
 
-def test_count_is_strictly_farther_than_epsilon():
+def test_count_is_strictly_farther_than_the_same_location_distance():
     original = np.zeros((3, 2))
     attacked = np.array([[0.0, 10.0], [0.0, 10.000001], [0.0, 9.0]])
-    assert track_distances(original, attacked, epsilon=10.0).count == 1
+    assert track_distances(original, attacked, same_location_px=10.0).count == 1
 
 
 def test_attacked_track_that_halts_stays_at_its_last_location():
     original = np.array([[0.0, 0.0], [10.0, 0.0], [20.0, 0.0], [30.0, 0.0]])
     attacked = np.array([[0.0, 0.0], [10.0, 0.0]])
-    d = track_distances(original, attacked, epsilon=5.0, attacked_halt_step=2)
+    d = track_distances(original, attacked, same_location_px=5.0, attacked_halt_step=2)
     assert d.per_step == (0.0, 0.0, 10.0, 20.0)
     assert (d.sum, d.max, d.count, d.steps) == (30.0, 20.0, 2, 4)
     assert d.attacked_halt_step == 2 and d.attacked_halted
@@ -57,7 +57,7 @@ def test_attacked_track_that_halts_stays_at_its_last_location():
 
 def test_shorter_attacked_track_counts_as_halted_without_a_flag():
     original = np.array([[0.0, 0.0], [0.0, 1.0], [0.0, 2.0]])
-    d = track_distances(original, np.array([[0.0, 0.0]]), epsilon=0.5)
+    d = track_distances(original, np.array([[0.0, 0.0]]), same_location_px=0.5)
     assert d.attacked_halt_step == 1
     assert d.per_step == (0.0, 1.0, 2.0)
 
@@ -65,7 +65,7 @@ def test_shorter_attacked_track_counts_as_halted_without_a_flag():
 def test_halt_step_cuts_later_locations():
     original = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])
     attacked = np.array([[0.0, 0.0], [1.0, 0.0], [50.0, 0.0]])
-    d = track_distances(original, attacked, epsilon=0.5, attacked_halt_step=2)
+    d = track_distances(original, attacked, same_location_px=0.5, attacked_halt_step=2)
     # the location after the halt is ignored: the track stays at (1, 0)
     assert d.per_step == (0.0, 0.0, 1.0)
 
@@ -73,7 +73,7 @@ def test_halt_step_cuts_later_locations():
 def test_original_that_halts_early_limits_the_comparison():
     original = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [3.0, 0.0]])
     attacked = np.array([[0.0, 0.0], [1.0, 3.0], [2.0, 0.0], [100.0, 0.0], [200.0, 0.0]])
-    d = track_distances(original, attacked, epsilon=1.0, original_halt_step=3)
+    d = track_distances(original, attacked, same_location_px=1.0, original_halt_step=3)
     assert d.steps == 3
     assert d.per_step == (0.0, 3.0, 0.0)
     assert d.mean == 1.0
@@ -83,7 +83,7 @@ def test_original_that_halts_early_limits_the_comparison():
 def test_longer_attacked_track_is_cut_to_the_original():
     original = np.array([[0.0, 0.0], [1.0, 1.0]])
     attacked = np.array([[0.0, 0.0], [1.0, 1.0], [99.0, 99.0]])
-    d = track_distances(original, attacked, epsilon=1.0)
+    d = track_distances(original, attacked, same_location_px=1.0)
     assert d.steps == 2 and d.sum == 0.0
 
 
@@ -91,14 +91,14 @@ def test_symmetric_for_equal_length_tracks_without_halts():
     rng = np.random.default_rng(3)
     a = rng.uniform(0, 100, (12, 2))
     b = rng.uniform(0, 100, (12, 2))
-    assert track_distances(a, b, epsilon=20.0) == track_distances(b, a, epsilon=20.0)
+    assert track_distances(a, b, same_location_px=20.0) == track_distances(b, a, same_location_px=20.0)
 
 
 def test_not_symmetric_when_one_track_halts():
     a = np.array([[0.0, 0.0], [0.0, 5.0], [0.0, 10.0]])
     b = np.array([[0.0, 0.0]])
-    assert track_distances(a, b, epsilon=1.0).steps == 3
-    assert track_distances(b, a, epsilon=1.0).steps == 1
+    assert track_distances(a, b, same_location_px=1.0).steps == 3
+    assert track_distances(b, a, same_location_px=1.0).steps == 1
 
 
 @pytest.mark.parametrize("seed", range(5))
@@ -109,7 +109,7 @@ def test_brute_force_cross_check_on_random_tracks(seed):
     original = rng.normal(500, 40, (n, 2))
     attacked = rng.normal(500, 40, (m, 2))
     epsilon = float(rng.uniform(5, 60))
-    d = track_distances(original, attacked, epsilon=epsilon)
+    d = track_distances(original, attacked, same_location_px=epsilon)
     per_step = []
     for t in range(n):
         x, y = attacked[min(t, m - 1)]
@@ -123,7 +123,7 @@ def test_brute_force_cross_check_on_random_tracks(seed):
 
 
 def test_value_names_and_bad_name():
-    d = track_distances(np.zeros((2, 2)), np.ones((2, 2)), epsilon=1.0)
+    d = track_distances(np.zeros((2, 2)), np.ones((2, 2)), same_location_px=1.0)
     assert [d.value(n) for n in DISTANCES] == [2 * math.sqrt(2), math.sqrt(2), math.sqrt(2), 2.0]
     with pytest.raises(ValueError, match="unknown track distance"):
         d.value("median")
@@ -132,9 +132,9 @@ def test_value_names_and_bad_name():
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
-        ({"epsilon": 0.0}, "epsilon must be > 0"),
-        ({"epsilon": 1.0, "original_halt_step": 0}, "original_halt_step must be a step"),
-        ({"epsilon": 1.0, "attacked_halt_step": 4}, "attacked_halt_step must be a step"),
+        ({"same_location_px": 0.0}, "same_location_px must be > 0"),
+        ({"same_location_px": 1.0, "original_halt_step": 0}, "original_halt_step must be a step"),
+        ({"same_location_px": 1.0, "attacked_halt_step": 4}, "attacked_halt_step must be a step"),
     ],
 )
 def test_bad_arguments(kwargs, message):
@@ -144,8 +144,8 @@ def test_bad_arguments(kwargs, message):
 
 def test_bad_track_shapes():
     with pytest.raises(ValueError, match=r"original must have shape \(n, 2\)"):
-        track_distances(np.zeros((0, 2)), np.zeros((3, 2)), epsilon=1.0)
+        track_distances(np.zeros((0, 2)), np.zeros((3, 2)), same_location_px=1.0)
     with pytest.raises(ValueError, match="attacked must have shape"):
-        track_distances(np.zeros((3, 2)), np.zeros((3, 3)), epsilon=1.0)
+        track_distances(np.zeros((3, 2)), np.zeros((3, 3)), same_location_px=1.0)
     with pytest.raises(ValueError, match="finite"):
-        track_distances(np.full((3, 2), np.nan), np.zeros((3, 2)), epsilon=1.0)
+        track_distances(np.full((3, 2), np.nan), np.zeros((3, 2)), same_location_px=1.0)

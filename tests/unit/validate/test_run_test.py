@@ -9,9 +9,9 @@ from wamival.validate.adversary import Adversary, Shift, engine_for, make_strate
 from wamival.validate.test import run_test
 
 
-def _run(tiny_replay, target=10, s=3, k=2, *, strategy="miss", norm="linf", epsilon=0.1,
+def _run(tiny_replay, target=10, s=3, k=2, *, strategy="miss", norm="linf", attack_budget=0.1,
          thresholds=(1.0, 1000.0), **adversary):
-    attack = Adversary(tiny_replay.models, tiny_replay.config, norm, epsilon, **adversary)
+    attack = Adversary(tiny_replay.models, tiny_replay.config, norm, attack_budget, **adversary)
     return run_test(tiny_replay.cache, target, s, k, strategy=make_strategy(strategy), adversary=attack,
                     thresholds=thresholds, distance="max")
 
@@ -33,7 +33,7 @@ def test_miss_attacks_k_steps_within_the_budget(tiny_replay) -> None:
 @pytest.mark.parametrize(("strategy", "norm", "epsilon"), [("decoy", "linf", 0.1), ("shift", "linf", 0.1),
                                                            ("miss", "l2", 2.0), ("miss", "l0", 0.02)])
 def test_every_strategy_and_norm_gives_a_record(tiny_replay, strategy, norm, epsilon) -> None:
-    r = _run(tiny_replay, target=11, s=2, k=2, strategy=strategy, norm=norm, epsilon=epsilon)
+    r = _run(tiny_replay, target=11, s=2, k=2, strategy=strategy, norm=norm, attack_budget=epsilon)
     assert r.ok and r.distances.steps == tiny_replay.cache.steps
     if r.n_perturbed:
         assert getattr(r, norm) <= epsilon + 1e-9
@@ -42,8 +42,8 @@ def test_every_strategy_and_norm_gives_a_record(tiny_replay, strategy, norm, eps
 def test_bad_input(tiny_replay) -> None:
     with pytest.raises(ValueError, match="lower s or k"):
         _run(tiny_replay, s=8, k=3)
-    with pytest.raises(ValueError, match="epsilon must be > 0"):
-        _run(tiny_replay, epsilon=-0.1)
+    with pytest.raises(ValueError, match="attack budget must be > 0"):
+        _run(tiny_replay, attack_budget=-0.1)
     with pytest.raises(ValueError, match="fraction of a window"):
         Adversary(tiny_replay.models, tiny_replay.config, "l0", 2.0)
     with pytest.raises(ValueError, match="does not search under"):
@@ -99,6 +99,17 @@ def test_the_record_names_the_strategy_and_the_adversarys_setting(tiny_replay) -
     attack = Adversary(tiny_replay.models, tiny_replay.config, "l2", 2.0)
     r = run_test(tiny_replay.cache, 11, 2, 1, strategy=Shift(shift_cells=3), adversary=attack,
                  thresholds=(5.0,), distance="mean", same_location_px=3.0)
-    assert (r.key.strategy, r.key.norm, r.key.epsilon) == ("shift", "l2", 2.0)
-    assert r.distance == "mean" and r.distances.epsilon == 3.0
+    assert (r.key.strategy, r.key.norm, r.key.attack_budget) == ("shift", "l2", 2.0)
+    assert r.distance == "mean" and r.distances.same_location_px == 3.0
     assert r.extra["engine"] == "gradient" and r.extra["criterion"] == "nc"
+
+
+def test_the_adversary_takes_the_settings_it_is_not_given_from_the_configuration(tiny_replay) -> None:
+    config = tiny_replay.config.with_overrides(
+        ["validate.norm=l2", "validate.attack_budget=2.0", "validate.criterion=ss", "adversary.steps=7",
+         "adversary.time_limit_s=3", "adversary.margin=0.5", "adversary.seed=4"])
+    a = Adversary(tiny_replay.models, config)
+    assert (a.norm, a.attack_budget, a.engine, a.criterion) == ("l2", 2.0, "auto", "ss")
+    assert (a.steps, a.time_limit, a.margin, a.seed, a.engine_name) == (7, 3.0, 0.5, 4, "gradient")
+    given = Adversary(tiny_replay.models, config, "linf", 0.05, engine="lp", steps=3)
+    assert (given.norm, given.attack_budget, given.engine_name, given.steps) == ("linf", 0.05, "lp", 3)
