@@ -4,7 +4,7 @@ Run ``python tools/build_default_weights.py --out src/wamival/weights`` (a maint
 the package; the shipped card's ``built_by`` names its former place, ``wamival.detect.default_weights``,
 with the same seeds and options). It renders the training
 scenes of :data:`TRAINING_SEEDS` (default preset, synthetic camera), trains both CNNs with
-:class:`wamival.detect.training.TrainingOptions` defaults and writes the safetensors files and the
+:class:`wamival.config.TrainingConfig` defaults and writes the safetensors files and the
 model card. Seeds in :data:`HELD_OUT_SEEDS` are never used for training: the benchmarks and the
 quality test evaluate on them.
 """
@@ -29,7 +29,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from wamival.config import Config
     from wamival.detect.models import save_models
-    from wamival.detect.training import TrainingOptions, collect_training_data, train_models
+    from wamival.detect.training import collect_training_data, train_models
     from wamival.scene.synthetic import make_scene
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -41,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     config = Config()
-    options = TrainingOptions()
+    options = config.training
     t0 = time.perf_counter()
     scenes = [make_scene("default", seed=s, frames=args.frames) for s in TRAINING_SEEDS]
     data = collect_training_data(

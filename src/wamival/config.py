@@ -20,6 +20,9 @@ from typing import Any
 
 from wamival import vocab
 
+#: Frames per second of WPAFB 2009 (DESIGN.md section 1), the default of every scene.
+FRAME_RATE_HZ = 1.25
+
 
 def _require(ok: bool, key: str, message: str) -> None:
     if not ok:
@@ -37,7 +40,7 @@ class SceneConfig:
     preset: str = "default"
     frames: int = 40
     seed: int = 0
-    frame_rate_hz: float = 1.25
+    frame_rate_hz: float = FRAME_RATE_HZ
     camera: str = "synthetic"
     homographies: str | None = None
 
@@ -305,6 +308,157 @@ class AdversaryConfig:
 
 
 @dataclass(frozen=True)
+class RealismConfig:
+    """Every realism parameter of the synthetic WAMI scene (see :mod:`wamival.scene.params`).
+
+    Units: the ground sampling distance ``gsd_m`` (metres per pixel of the ground plane at frame scale,
+    0.5 m as in WPAFB 2009's r1 level) converts metres to pixels; speeds are pixels per frame; heights
+    are metres above the ground plane. Grouped: land use; roads; buildings and trees (with heights, for
+    parallax and shadows); the platform (orbit, altitude) and the camera's frame-to-frame jitter;
+    traffic and parking; light and sensor. The frame size is the scene preset's (``scene.preset``).
+    """
+
+    gsd_m: float = 0.5
+    # land use: Voronoi fields of ``field_cell_px`` mean size
+    field_cell_px: float = 256.0
+    urban_fraction: float = 0.5
+    urban_scale_px: float = 1400.0
+    # roads: a curved, jittered grid; every crossing is an intersection with a traffic light
+    road_spacing_px: float = 380.0
+    road_spacing_jitter: float = 0.3
+    road_curve_amplitude_px: float = 90.0
+    road_curve_wavelength_px: tuple[float, float] = (1600.0, 4200.0)
+    road_widths_px: tuple[float, ...] = (14.0, 16.0, 20.0)
+    minor_street_probability: float = 0.8
+    minor_width_px: float = 12.0
+    # buildings: footprint side in metres, height in metres; houses fill ``frontage_fraction`` of the
+    # plots along urban roads, and ``buildings_per_urban_mpx`` more are scattered in urban cells
+    buildings_per_urban_mpx: float = 260.0
+    frontage_fraction: float = 0.85
+    house_side_m: tuple[float, float] = (7.0, 14.0)
+    large_side_m: tuple[float, float] = (16.0, 45.0)
+    large_fraction: float = 0.3
+    house_height_m: tuple[float, float] = (4.0, 9.0)
+    large_height_m: tuple[float, float] = (8.0, 35.0)
+    road_setback_px: float = 10.0
+    # trees: crown radius (m), crown height (m); density per megapixel of forest / urban ground
+    trees_per_forest_mpx: float = 9000.0
+    trees_per_urban_mpx: float = 500.0
+    tree_radius_m: tuple[float, float] = (1.6, 4.0)
+    tree_height_m: tuple[float, float] = (5.0, 16.0)
+    # sun (fixed over a scene) and shadows
+    sun_azimuth_deg: float = 140.0
+    sun_elevation_deg: float = 50.0
+    shadow_factor: float = 0.55
+    # platform: circular orbit around the scene centre (source of parallax of tall objects)
+    altitude_m: float = 2000.0
+    orbit_radius_m: float = 800.0
+    orbit_speed_m_per_frame: float = 56.0
+    # camera jitter (synthetic camera): AR(1) translation, random-walk rotation and scale
+    translation_per_frame: float = 0.0075
+    translation_ar: float = 0.66
+    translation_pull: float = 0.02
+    rotation_std_deg: float = 0.0033
+    scale_std: float = 0.0013
+    # traffic
+    moving_per_km_lane: float = 14.0
+    minor_traffic_factor: float = 0.4
+    parked_per_km_curb: float = 15.0
+    parking_lots_per_urban_mpx: float = 5.0
+    # parking lots: side lengths (px), stall width and row depth (m), the fraction of stalls taken;
+    # kerbside parking: at most this many cars in a row
+    parking_lot_width_px: tuple[float, float] = (40.0, 110.0)
+    parking_lot_height_px: tuple[float, float] = (30.0, 80.0)
+    parking_stall_m: float = 2.7
+    parking_row_m: float = 5.5
+    parking_occupancy: float = 0.55
+    kerb_run_max_cars: int = 5
+    car_length_m: tuple[float, float] = (3.9, 4.7)
+    car_width_m: tuple[float, float] = (1.7, 2.0)
+    truck_fraction: float = 0.08
+    truck_length_m: tuple[float, float] = (6.5, 10.0)
+    truck_width_m: tuple[float, float] = (2.2, 2.5)
+    desired_speed_px: tuple[float, float] = (8.0, 22.0)
+    slow_fraction: float = 0.1
+    slow_speed_px: tuple[float, float] = (1.5, 6.0)
+    max_speed_px: float = 25.0
+    accel_px: float = 2.5
+    brake_px: float = 7.0
+    headway_frames: float = 1.3
+    min_gap_px: float = 2.0
+    turn_probability: float = 0.3
+    turn_speed_px: float = 6.0
+    signal_cycle_frames: tuple[int, int] = (24, 48)
+    random_stop_probability: float = 0.004
+    random_stop_frames: tuple[int, int] = (3, 15)
+    moving_threshold_m: float = 0.8
+    bright_fraction: float = 0.4
+    dark_fraction: float = 0.4
+    warmup_frames: int = 40
+    # light and sensor
+    gain_amplitude: float = 0.06
+    gain_period_frames: float = 90.0
+    gain_walk_std: float = 0.004
+    vignetting: float = 0.12
+    blur_sigma_px: float = 0.6
+    read_noise: float = 2.0
+    shot_noise: float = 0.03
+
+    def __post_init__(self) -> None:
+        def need(ok: bool, name: str, what: str) -> None:
+            _require(ok, f"realism.{name}", what)
+
+        need(self.gsd_m > 0, "gsd_m", "must be > 0")
+        need(0 <= self.urban_fraction <= 1, "urban_fraction", "must be in [0, 1]")
+        need(self.road_spacing_px > 4 * max(self.road_widths_px), "road_spacing_px",
+             "must exceed four road widths")
+        need(self.altitude_m > 2 * max(self.large_height_m), "altitude_m",
+             "must exceed twice the tallest building")
+        need(0 < self.sun_elevation_deg <= 90, "sun_elevation_deg", "must be in (0, 90]")
+        need(0 <= self.translation_ar < 1, "translation_ar", "must be in [0, 1)")
+        need(0 < self.max_speed_px <= 25.0, "max_speed_px", "must be in (0, 25] px/frame")
+        need(self.desired_speed_px[0] <= self.desired_speed_px[1] <= self.max_speed_px, "desired_speed_px",
+             "must be LO <= HI <= max_speed_px")
+        need(self.signal_cycle_frames[0] >= 4, "signal_cycle_frames", "must be >= 4 frames")
+        need(self.read_noise >= 0 and self.shot_noise >= 0, "read_noise/shot_noise", "must be >= 0")
+        need(0 <= self.parking_occupancy <= 1, "parking_occupancy", "must be in [0, 1]")
+        need(self.kerb_run_max_cars >= 1, "kerb_run_max_cars", "must be >= 1")
+        need(self.parking_stall_m > 0 and self.parking_row_m > 0, "parking_stall_m/parking_row_m",
+             "must be > 0")
+
+
+@dataclass(frozen=True)
+class TrainingConfig:
+    """Training data and optimisation of the two CNNs (see :mod:`wamival.detect.training`; recorded in
+    the model card)."""
+
+    epochs_dr: int = 6
+    epochs_lp: int = 6
+    batch_size: int = 128
+    learning_rate: float = 1e-3
+    weight_decay: float = 1e-4
+    seed: int = 0
+    validation_fraction: float = 0.15
+    positive_radius_px: float = 5.0
+    positive_margin_px: int = 2
+    jitter_px: int = 3
+    jittered_per_vehicle: float = 0.5
+    max_negative_ratio: float = 4.0
+    lp_jitter_px: int = 12
+    lp_random_per_frame: int = 40
+    lp_negative_per_frame: int = 10
+    heat_sigma_cells: float = 0.7
+    max_frames_per_scene: int = 0
+
+    def __post_init__(self) -> None:
+        _require(self.epochs_dr >= 1 and self.epochs_lp >= 1, "training.epochs_dr/epochs_lp", "must be >= 1")
+        _require(0 < self.validation_fraction < 0.5, "training.validation_fraction", "must be in (0, 0.5)")
+        _require(self.batch_size >= 1, "training.batch_size", "must be >= 1")
+        _require(self.learning_rate > 0, "training.learning_rate", "must be > 0")
+        _require(self.max_frames_per_scene >= 0, "training.max_frames_per_scene", "must be >= 0 (0: all)")
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole configuration tree."""
 
@@ -319,6 +473,8 @@ class Config:
     dnntest: DNNTestConfig = field(default_factory=DNNTestConfig)
     validate: ValidateConfig = field(default_factory=ValidateConfig)
     adversary: AdversaryConfig = field(default_factory=AdversaryConfig)
+    realism: RealismConfig = field(default_factory=RealismConfig)
+    training: TrainingConfig = field(default_factory=TrainingConfig)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Config:

@@ -52,8 +52,12 @@ def _same_scene(scene_dir: Path, config: Config) -> bool:
         meta = json.loads((scene_dir / "scene.json").read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return False
+    from wamival.scene.params import preset
+
     s = config.scene
+    params = preset(s.preset, realism=config.realism, frame_rate_hz=s.frame_rate_hz).to_dict()
     return (meta.get("source") == "synthetic" and meta.get("preset") == s.preset
+            and meta.get("params") == params
             and meta.get("frames") == s.frames and meta.get("seed") == s.seed
             and meta.get("camera") == s.camera
             and all((scene_dir / "frames" / f"frame{i:06d}.png").is_file() for i in range(1, s.frames + 1)))
@@ -113,7 +117,7 @@ def run(args: argparse.Namespace, config: Config) -> int:
         print(f"demo: reusing the {config.scene.preset} synthetic scene in {scene_dir}")
     else:
         print(f"demo: simulating the {config.scene.preset} synthetic scene ({config.scene.frames} frames)")
-        scene = SyntheticScene.from_config(config.scene)
+        scene = SyntheticScene.from_config(config.scene, config.realism)
         summary = write_scene(scene, scene_dir, force=True, contact_sheet=True)
         print(format_summary(summary))
         if campaign_dir.exists():

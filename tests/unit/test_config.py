@@ -182,3 +182,25 @@ def test_replace_section_checks_like_a_file() -> None:
 def test_adversary_section_defaults() -> None:
     a = Config().adversary
     assert (a.steps, a.time_limit_s, a.margin, a.seed) == (50, 5.0, 0.25, 0)
+
+
+def test_training_section_checks_and_reaches_the_trainer() -> None:
+    import inspect
+
+    from wamival.detect import training
+
+    t = Config().with_overrides(["training.epochs_dr=2", "training.seed=5"]).training
+    assert (t.epochs_dr, t.epochs_lp, t.seed) == (2, 6, 5)
+    with pytest.raises(ValueError, match="config: training.validation_fraction must be in"):
+        Config().with_overrides(["training.validation_fraction=0.7"])
+    for fn in (training.collect_training_data, training.train_models):
+        assert inspect.signature(fn).parameters["options"].default is None  # None: config.training
+
+
+def test_one_frame_rate_default() -> None:
+    from wamival.config import FRAME_RATE_HZ
+    from wamival.scene import wpafb
+    from wamival.scene.params import SceneParams
+
+    rates = (Config().scene.frame_rate_hz, SceneParams().frame_rate_hz, wpafb.WPAFB_FRAME_RATE_HZ)
+    assert rates == (FRAME_RATE_HZ,) * 3

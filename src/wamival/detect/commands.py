@@ -6,6 +6,7 @@ Heavy imports (PyTorch, OpenCV) happen inside the commands so that ``wamival --h
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -20,10 +21,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                           "model_card.json.")
     p.add_argument("scenes", nargs="+", type=Path, metavar="SCENE_DIR")
     p.add_argument("--out", required=True, type=Path, metavar="MODELS_DIR")
-    p.add_argument("--epochs", type=int, default=None, help="epochs for both networks (default 6)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--max-frames", type=int, default=0,
-                   help="use at most this many frames per scene (0: all)")
+    p.add_argument("--epochs", type=int, default=None,
+                   help="epochs for both networks (default: training.epochs_dr / epochs_lp, 6)")
+    p.add_argument("--seed", type=int, default=None, help="training seed (default: training.seed, 0)")
+    p.add_argument("--max-frames", type=int, default=None,
+                   help="frames per scene at most (0: all; default: training.max_frames_per_scene)")
     p.add_argument("--force", action="store_true", help="replace MODELS_DIR if it exists")
     p.add_argument("--architecture", default=None, metavar="MODULE:FUNCTION",
                    help="train a user's pair: the function returns the untrained (dr, lp) networks "
@@ -59,7 +61,7 @@ def _set_threads(config: Config) -> None:
 
 def run_train(args: argparse.Namespace, config: Config) -> int:
     from wamival.detect.models import save_models
-    from wamival.detect.training import TrainingOptions, collect_training_data, train_models
+    from wamival.detect.training import collect_training_data, train_models
     from wamival.io import atomic_directory
     from wamival.scene.directory import open_scene
 
@@ -72,10 +74,14 @@ def run_train(args: argparse.Namespace, config: Config) -> int:
         raise FileExistsError(f"models directory {args.out} already exists; choose another path or "
                               "pass --force")
     scenes = [open_scene(p) for p in args.scenes]
-    kw: dict[str, Any] = {"seed": args.seed, "max_frames_per_scene": args.max_frames}
+    kw: dict[str, Any] = {}
+    if args.seed is not None:
+        kw["seed"] = args.seed
+    if args.max_frames is not None:
+        kw["max_frames_per_scene"] = args.max_frames
     if args.epochs is not None:
         kw.update(epochs_dr=args.epochs, epochs_lp=args.epochs)
-    options = TrainingOptions(**kw)
+    options = dataclasses.replace(config.training, **kw)
     data = collect_training_data(scenes, config=config, options=options, names=[str(p) for p in args.scenes])
     models = train_models(data, config=config, options=options, architecture=args.architecture)
     card = dict(models.card)

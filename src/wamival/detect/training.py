@@ -33,7 +33,7 @@ import torch
 from torch import nn
 
 from wamival import __version__
-from wamival.config import Config
+from wamival.config import Config, TrainingConfig
 from wamival.detect.cnn import DetectionRefinementNet, LocationPredictionNet, normalise_windows
 from wamival.detect.models import DetectorModels, build_user_pair
 from wamival.detect.models import architecture as architecture_of
@@ -42,35 +42,6 @@ from wamival.detect.refine import place_lp_windows, route_blobs
 from wamival.detect.windows import extract_windows, window_origins
 from wamival.progress import progress, progress_bar
 from wamival.types import Frame
-
-
-@dataclass(frozen=True)
-class TrainingOptions:
-    """Parameters of training data and optimisation (recorded in the model card)."""
-
-    epochs_dr: int = 6
-    epochs_lp: int = 6
-    batch_size: int = 128
-    learning_rate: float = 1e-3
-    weight_decay: float = 1e-4
-    seed: int = 0
-    validation_fraction: float = 0.15
-    positive_radius_px: float = 5.0
-    positive_margin_px: int = 2
-    jitter_px: int = 3
-    jittered_per_vehicle: float = 0.5
-    max_negative_ratio: float = 4.0
-    lp_jitter_px: int = 12
-    lp_random_per_frame: int = 40
-    lp_negative_per_frame: int = 10
-    heat_sigma_cells: float = 0.7
-    max_frames_per_scene: int = 0
-
-    def __post_init__(self) -> None:
-        if self.epochs_dr < 1 or self.epochs_lp < 1:
-            raise ValueError("training epochs must be >= 1")
-        if not 0 < self.validation_fraction < 0.5:
-            raise ValueError("validation_fraction must be in (0, 0.5)")
 
 
 @dataclass
@@ -131,7 +102,7 @@ def heat_target(origin: np.ndarray, vehicles: np.ndarray, *, window: int, output
 
 
 def _label_candidates(candidates_xy: np.ndarray, bbox: np.ndarray, moving: np.ndarray,
-                      opts: TrainingOptions) -> np.ndarray:
+                      opts: TrainingConfig) -> np.ndarray:
     """(K,) bool: a moving vehicle inside the grown box or within positive_radius_px of the centroid."""
     if len(candidates_xy) == 0 or len(moving) == 0:
         return np.zeros(len(candidates_xy), dtype=bool)
@@ -149,8 +120,8 @@ def _moving_xy(frame: Frame) -> np.ndarray:
     return frame.truth.xy[frame.truth.moving]
 
 
-def collect_training_data(scenes: Sequence[Iterable[Frame]], *, config: Config, options: TrainingOptions,
-                          names: Sequence[str] | None = None,
+def collect_training_data(scenes: Sequence[Iterable[Frame]], *, config: Config,
+                          options: TrainingConfig | None = None, names: Sequence[str] | None = None,
                           show_progress: bool | None = None) -> TrainingData:
     """Run the front end over each scene and cut labelled windows (see the module notes).
 
@@ -159,10 +130,12 @@ def collect_training_data(scenes: Sequence[Iterable[Frame]], *, config: Config, 
     scenes : sequence of iterables of Frame
         Scenes with ground truth (e.g. :class:`wamival.scene.base.Scene` objects).
     config : Config
-    options : TrainingOptions
+    options : TrainingConfig, optional
+        Default: ``config.training``.
     names : sequence of str, optional
         Scene names for the summary.
     """
+    options = config.training if options is None else options
     rng = np.random.default_rng(options.seed)
     cnn = config.cnn
     dr_w, dr_y, dr_s, lp_w, lp_t, lp_s = [], [], [], [], [], []
@@ -253,7 +226,7 @@ def _augment(x: torch.Tensor, k: int, flip: bool) -> torch.Tensor:
 
 
 def _train_loop(net: nn.Module, x: np.ndarray, y: np.ndarray, *, loss_fn: Callable, epochs: int,
-                opts: TrainingOptions, desc: str, show_progress: bool | None, heat: bool) -> list[float]:
+                opts: TrainingConfig, desc: str, show_progress: bool | None, heat: bool) -> list[float]:
     gen = torch.Generator().manual_seed(opts.seed)
     opt = torch.optim.AdamW(net.parameters(), lr=opts.learning_rate, weight_decay=opts.weight_decay)
     steps = epochs * int(np.ceil(len(x) / opts.batch_size))
@@ -335,17 +308,19 @@ def _lp_metrics(net: LocationPredictionNet, x: np.ndarray, t: np.ndarray, config
     return {"windows": len(x), "peak_precision": tp / max(tp + fp, 1), "peak_recall": tp / max(tp + fn, 1)}
 
 
-def train_models(data: TrainingData, *, config: Config, options: TrainingOptions,
+def train_models(data: TrainingData, *, config: Config, options: TrainingConfig | None = None,
                  show_progress: bool | None = None, architecture: str | None = None) -> DetectorModels:
     """Train N_dr and N_lp on ``data``; returns the models with a model card (without scene names).
 
-    ``architecture`` (``module:function``) trains a user's pair instead of the package's networks: the
-    function returns the untrained (dr, lp), whose contract is checked against ``config.cnn`` (see
-    :mod:`wamival.detect.models`); the card's ``architecture.source`` names it.
+    ``options`` default to ``config.training``. ``architecture`` (``module:function``) trains a user's
+    pair instead of the package's networks: the function returns the untrained (dr, lp), whose contract
+    is checked against ``config.cnn`` (see :mod:`wamival.detect.models`); the card's
+    ``architecture.source`` names it.
 
     The card holds the architecture, the training options, the data summary, the validation figures of
     both networks, training losses, wall time and the package version.
     """
+    options = config.training if options is None else options
     torch.manual_seed(options.seed)
     cnn = config.cnn
     t0 = time.perf_counter()

@@ -62,7 +62,7 @@ def run(args: argparse.Namespace, config: Config) -> int:
     from wamival.scene.synthetic import SyntheticScene
 
     cfg = scene_config(args, config)
-    scene = SyntheticScene.from_config(cfg)
+    scene = SyntheticScene.from_config(cfg, config.realism)
     h, w = scene.shape
     print(f"simulate: {cfg.preset} scene, {w}x{h} px, {len(scene)} frames, seed {cfg.seed}, "
           f"{cfg.camera} camera; building the world...", flush=True)

@@ -26,7 +26,7 @@ import numpy as np
 
 from wamival import __version__
 from wamival.check import check_array
-from wamival.config import SceneConfig
+from wamival.config import RealismConfig, SceneConfig
 from wamival.geometry import apply_homography
 from wamival.scene.base import Scene
 from wamival.scene.camera import lift, platform_nadirs, recorded_camera, synthetic_camera, translation
@@ -91,9 +91,9 @@ class SyntheticScene(Scene):
             recorded_camera(params, frames, homographies, homographies_source or "the homographies")
 
     @classmethod
-    def from_config(cls, config: SceneConfig) -> SyntheticScene:
-        """The scene described by a :class:`wamival.config.SceneConfig`."""
-        params = preset_params(config.preset).replace(frame_rate_hz=config.frame_rate_hz)
+    def from_config(cls, config: SceneConfig, realism: RealismConfig | None = None) -> SyntheticScene:
+        """The scene described by a :class:`wamival.config.SceneConfig` and the realism section."""
+        params = preset_params(config.preset, realism=realism, frame_rate_hz=config.frame_rate_hz)
         return make_scene(config.preset, seed=config.seed, frames=config.frames, camera=config.camera,
                           homographies=config.homographies, params=params)
 

@@ -383,7 +383,7 @@ def build_objects(p: SceneParams, shape: tuple[int, int], roads: list[Road], rng
     parked = []
     n_lot = rng.poisson(p.parking_lots_per_urban_mpx * mpx * 1.6)
     for xy in _sample_in_urban(p, shape, rng, n_lot, salt, centre, (URBAN,)):
-        w, h = rng.uniform(40, 110), rng.uniform(30, 80)
+        w, h = rng.uniform(*p.parking_lot_width_px), rng.uniform(*p.parking_lot_height_px)
         x0, y0 = xy[0] - w / 2, xy[1] - h / 2
         fx0, fy0 = int(x0 // factor), int(y0 // factor)
         fx1, fy1 = int((x0 + w) // factor) + 1, int((y0 + h) // factor) + 1
@@ -393,11 +393,11 @@ def build_objects(p: SceneParams, shape: tuple[int, int], roads: list[Road], rng
             continue
         occupied[fy0:fy1, fx0:fx1] = 1
         lots.append((x0, y0, w, h))
-        stall = 2.7 / gsd
-        row_h = 5.5 / gsd
+        stall = p.parking_stall_m / gsd
+        row_h = p.parking_row_m / gsd
         for ry in np.arange(y0 + row_h / 2 + 1, y0 + h - row_h / 2, row_h):
             for sx in np.arange(x0 + stall / 2 + 1, x0 + w - stall / 2, stall):
-                if rng.random() < 0.55:
+                if rng.random() < p.parking_occupancy:
                     length = rng.uniform(*p.car_length_m) / gsd
                     width = rng.uniform(*p.car_width_m) / gsd
                     heading = np.pi / 2 + (np.pi if rng.random() < 0.5 else 0.0) + rng.normal(0, 0.05)
@@ -412,7 +412,7 @@ def build_objects(p: SceneParams, shape: tuple[int, int], roads: list[Road], rng
                 continue
             side = 1.0 if rng.random() < 0.5 else -1.0
             s = s0
-            for _ in range(rng.integers(1, 6)):
+            for _ in range(rng.integers(1, p.kerb_run_max_cars + 1)):
                 c, t = r.at(np.array([s]))
                 normal = np.array([-t[0, 1], t[0, 0]])
                 length = rng.uniform(*p.car_length_m) / gsd

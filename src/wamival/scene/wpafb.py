@@ -49,17 +49,18 @@ from typing import Any, NoReturn
 
 import numpy as np
 
+from wamival.config import FRAME_RATE_HZ, WpafbConfig
 from wamival.io import atomic_path
 from wamival.scene.base import Scene
 from wamival.scene.homographies import Homographies, read_homographies
 from wamival.types import Frame, GroundTruth
 
-#: Converted frame 1 is ground-truth frame 100 of the AFRL truth files.
-DEFAULT_TRUTH_OFFSET = 99
-#: The published "moving" rule, 0.8 m per frame, at 0.5 m per pixel.
-DEFAULT_MOVING_THRESHOLD_PX = 1.6
+#: Converted frame 1 is ground-truth frame 100 of the AFRL truth files (the ``[wpafb]`` default).
+DEFAULT_TRUTH_OFFSET = WpafbConfig.truth_offset
+#: The published "moving" rule, 0.8 m per frame, at 0.5 m per pixel (the ``[wpafb]`` default).
+DEFAULT_MOVING_THRESHOLD_PX = WpafbConfig.moving_threshold_px
 #: Frame rate of the WPAFB 2009 sequence.
-WPAFB_FRAME_RATE_HZ = 1.25
+WPAFB_FRAME_RATE_HZ = FRAME_RATE_HZ
 
 _FRAME_NAME = re.compile(r"^frame(\d{6})\.(png|tiff?|ntf|r0)$", re.IGNORECASE)
 _NITF_SUFFIXES = (".ntf", ".r0")

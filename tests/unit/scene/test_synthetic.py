@@ -3,6 +3,7 @@ sizes, and the behaviours the detector and tracker must face (stops, turns, merg
 
 from __future__ import annotations
 
+import dataclasses
 from collections import defaultdict
 from pathlib import Path
 
@@ -286,3 +287,36 @@ def test_light_changes_slowly_and_sensor_noise_has_the_documented_level() -> Non
     level = np.sqrt(sc.params.read_noise**2 + sc.params.shot_noise * quiet.background(2).mean())
     assert 0.8 * level < noise.std() < 1.25 * level
     assert abs(noise.mean()) < 0.1
+
+
+def test_the_realism_section_is_the_scenes_parameters() -> None:
+    from wamival.config import Config, RealismConfig
+    from wamival.scene.params import preset
+
+    overrides = ["realism.moving_per_km_lane=20", "realism.parking_occupancy=0.3"]
+    realism = Config().with_overrides(overrides).realism
+    p = preset("small", realism=realism)
+    assert (p.moving_per_km_lane, p.parking_occupancy, p.shape) == (20.0, 0.3, (1024, 1024))
+    assert preset("small") == PRESETS["small"]
+    # every realism default is the configuration's, written once
+    assert all(getattr(PRESETS["default"], f.name) == getattr(RealismConfig(), f.name)
+               for f in dataclasses.fields(RealismConfig))
+    sc = SyntheticScene.from_config(SceneConfig(preset="small", frames=2, frame_rate_hz=2.0), realism)
+    assert sc.params == preset("small", realism=realism, frame_rate_hz=2.0)
+    with pytest.raises(ValueError, match="config: realism.parking_occupancy must be in"):
+        Config().with_overrides(["realism.parking_occupancy=1.5"])
+
+
+def test_parking_parameters_shape_the_world() -> None:
+    import numpy as np
+
+    from wamival.scene.world import build_world
+
+    base = PRESETS["small"].replace(height=512, width=512, parking_lots_per_urban_mpx=60.0)
+    centre = np.array([256.0, 256.0])
+
+    def parked(**changes) -> int:
+        return len(build_world(base.replace(**changes), (512, 512), 3, centre).parked)
+
+    assert parked(parking_occupancy=1.0) > parked() > parked(parking_occupancy=0.0)
+    assert parked(kerb_run_max_cars=8) > parked(kerb_run_max_cars=1)
