@@ -104,13 +104,15 @@ def load_worker(spec: WorkerSpec) -> CampaignWorker:
     """Load a worker's state: torch threads, configuration, models, the replay cache, both wrappers."""
     import torch
 
+    from wamival.validate.adversary import Adversary
     from wamival.validate.replay import ReplayCache
 
     torch.set_num_threads(spec.threads)
     config = Config.from_dict(spec.config)
     worker = CampaignWorker(config, load_campaign_models(spec.models, config.cnn),
                             ReplayCache.load(spec.cache_dir, config=config))
-    probe = worker.adversary("linf", 0.1)
+    # any setting wraps the networks; auto fits every norm, whatever engine the campaign names
+    probe = Adversary(worker.models, config, engine="auto", wrappers=worker.wrappers)
     for net in ("dr", "lp"):
         probe.wrapper(net)
     return worker

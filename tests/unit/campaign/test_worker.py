@@ -26,3 +26,11 @@ def test_a_campaign_worker_gives_the_records_of_fresh_runs_in_any_order(tiny_rep
             record = run_task(worker, CampaignTask(k, (1.0, 20.0)))
             assert record.same_results(fresh[k])
     assert all(worker.wrappers[n] is wrappers[n] for n in wrappers)
+
+
+def test_a_worker_loads_under_any_engine_of_the_campaign(tiny_replay) -> None:
+    config = tiny_replay.config.with_overrides(["validate.norm=l0", "validate.attack_budget=0.02",
+                                                "validate.engine=l0"])
+    worker = load_worker(WorkerSpec(str(tiny_replay.cache.directory), None, config.to_dict(), threads=1))
+    assert set(worker.wrappers) == {"dr", "lp"}
+    assert worker.adversary("l0", 0.02).engine_name == "l0"
