@@ -238,7 +238,7 @@ class DNNTestConfig:
     input_range: tuple[float, float] = (0.0, 1.0)
 
     def __post_init__(self) -> None:
-        _require(self.norm in ("linf", "l2", "l0"), "dnntest.norm", "must be linf, l2 or l0")
+        _require_one_of(self.norm, vocab.NORMS, "dnntest.norm")
         _require(self.epsilon > 0, "dnntest.epsilon", "must be > 0")
         _require(self.budget >= 1, "dnntest.budget", "must be >= 1")
         _require(len(self.input_range) == 2 and self.input_range[0] < self.input_range[1],
