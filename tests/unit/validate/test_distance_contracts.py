@@ -7,7 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from wamival.validate.distance import DISTANCE_NAMES, dist_loc, track_distances
+from wamival.validate.distance import dist_loc, track_distances
+from wamival.vocab import DISTANCES
 
 ORIGINAL = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [3.0, 0.0]])
 
@@ -34,39 +35,39 @@ def test_dist_loc_of_integer_locations_is_float() -> None:
                                    np.zeros((0, 2)), np.zeros((3, 3))])
 def test_bad_tracks_are_errors_naming_them(track) -> None:
     with pytest.raises(ValueError, match="original"):
-        track_distances(track, ORIGINAL, epsilon=1.0)
+        track_distances(track, ORIGINAL, same_location_px=1.0)
     with pytest.raises(ValueError, match="attacked"):
-        track_distances(ORIGINAL, track, epsilon=1.0)
+        track_distances(ORIGINAL, track, same_location_px=1.0)
 
 
 def test_halt_steps_at_both_ends_of_their_range() -> None:
-    one = track_distances(ORIGINAL, ORIGINAL + [0.0, 2.0], epsilon=1.0, original_halt_step=1)
+    one = track_distances(ORIGINAL, ORIGINAL + [0.0, 2.0], same_location_px=1.0, original_halt_step=1)
     assert one.steps == 1 and one.original_halt_step == 1 and one.per_step == (2.0,)
-    last = track_distances(ORIGINAL, ORIGINAL, epsilon=1.0, attacked_halt_step=4)
+    last = track_distances(ORIGINAL, ORIGINAL, same_location_px=1.0, attacked_halt_step=4)
     assert last.steps == 4 and last.attacked_halt_step == 4
     for bad in (0, 5, True):
         with pytest.raises(ValueError, match=r"original_halt_step must be a step in 1\.\.4"):
-            track_distances(ORIGINAL, ORIGINAL, epsilon=1.0, original_halt_step=bad)
+            track_distances(ORIGINAL, ORIGINAL, same_location_px=1.0, original_halt_step=bad)
 
 
 def test_an_explicit_attacked_halt_is_kept_when_the_track_is_also_short() -> None:
     attacked = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 3.0]])
-    got = track_distances(ORIGINAL, attacked, epsilon=1.0, attacked_halt_step=2)
+    got = track_distances(ORIGINAL, attacked, same_location_px=1.0, attacked_halt_step=2)
     # halted at step 2: stays at (1, 0) for steps 3 and 4
     assert got.attacked_halt_step == 2 and got.per_step == (0.0, 0.0, 1.0, 2.0)
-    short = track_distances(ORIGINAL, attacked, epsilon=1.0)
+    short = track_distances(ORIGINAL, attacked, same_location_px=1.0)
     assert short.attacked_halt_step == 3 and short.per_step[2] == pytest.approx(np.hypot(1.0, 3.0))
 
 
 def test_an_attacked_track_as_long_as_the_original_is_not_cut_or_flagged() -> None:
-    got = track_distances(ORIGINAL, ORIGINAL + [0.0, 1.5], epsilon=1.0)
+    got = track_distances(ORIGINAL, ORIGINAL + [0.0, 1.5], same_location_px=1.0)
     assert got.steps == 4 and got.attacked_halt_step is None and got.count == 4
-    assert got.epsilon == 1.0 and isinstance(got.epsilon, float)
-    assert track_distances(ORIGINAL, ORIGINAL, epsilon=2).epsilon == 2.0
+    assert got.same_location_px == 1.0 and isinstance(got.same_location_px, float)
+    assert track_distances(ORIGINAL, ORIGINAL, same_location_px=2).same_location_px == 2.0
 
 
 def test_unknown_distance_name_lists_the_known_ones() -> None:
-    got = track_distances(ORIGINAL, ORIGINAL, epsilon=1.0)
-    known = ", ".join(DISTANCE_NAMES)
+    got = track_distances(ORIGINAL, ORIGINAL, same_location_px=1.0)
+    known = ", ".join(DISTANCES)
     with pytest.raises(ValueError, match=f"unknown track distance 'median'; use one of {known}"):
         got.value("median")
