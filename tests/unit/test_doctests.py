@@ -24,6 +24,9 @@ PACKAGES = (
     "wamival.detect",
     "wamival.track",
     "wamival.dnntest",
+    "wamival.validate",
+    "wamival.campaign",
+    "wamival.report",
 )
 
 

@@ -421,7 +421,7 @@ class MultiTrackResult:
 
     def track(self, track_id: int, *, from_frame: int | None = None, max_steps: int | None = None,
               target_id: int | None = None) -> Track:
-        """One track as a :class:`~wamival.track.tracker.Track` (the paper tracker's record).
+        """One track as a :class:`~wamival.types.Track` (the paper tracker's record).
 
         Steps run from ``from_frame`` (default: its birth) while the track lives, at most
         ``max_steps``; ``halted`` marks the frame it was deleted on.
