@@ -43,6 +43,8 @@ from wamival.detect.windows import extract_windows, window_origins
 from wamival.progress import progress, progress_bar
 from wamival.types import Frame
 
+__all__ = ["collect_training_data", "heat_target", "train_models", "TrainingData"]
+
 
 @dataclass
 class TrainingData:

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from wamival.validate.analysis import ConvergenceSummary, MonotonicitySummary, Setting, distance_unit
 
+__all__ = ["q1_sentence", "q2_sentence", "setting_label"]
+
 
 def setting_label(setting: Setting) -> str:
     """A setting (strategy, norm, attack budget) in a few words, e.g. ``miss linf budget 0.1``."""

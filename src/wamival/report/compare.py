@@ -19,6 +19,8 @@ from wamival.report.answers import setting_label
 from wamival.validate.analysis import Analysis, Setting, setting_of
 from wamival.validate.records import RunRecord
 
+__all__ = ["identity_summary", "write_comparison"]
+
 _STYLE = """
 body { font-family: sans-serif; margin: 2em; max-width: 90em; }
 table { border-collapse: collapse; margin: 1em 0; }

@@ -16,6 +16,17 @@ from wamival.check import check_array, check_image
 from wamival.report.answers import setting_label
 from wamival.validate.analysis import ConvergenceCase, HeatMap
 
+__all__ = [
+    "ATTACKED_COLOUR",
+    "ORIGINAL_COLOUR",
+    "cell_label",
+    "convergence_png",
+    "coverage_png",
+    "heat_map_png",
+    "legend_labels",
+    "tracks_png",
+]
+
 ORIGINAL_COLOUR = "#1a9e3a"
 ATTACKED_COLOUR = "#d62728"
 

@@ -14,6 +14,8 @@ from typing import Any
 from wamival.scene.homographies import Homographies
 from wamival.types import Frame
 
+__all__ = ["Scene"]
+
 
 class Scene(abc.ABC):
     """A finite sequence of grey-level frames, each with its ground truth and true homography."""

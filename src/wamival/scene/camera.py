@@ -14,6 +14,15 @@ import numpy as np
 from wamival.scene.homographies import Homographies
 from wamival.scene.params import SceneParams
 
+__all__ = [
+    "lift",
+    "platform_nadirs",
+    "recorded_camera",
+    "scaled_homographies",
+    "synthetic_camera",
+    "translation",
+]
+
 
 def translation(dx: float, dy: float) -> np.ndarray:
     """The (3, 3) homography of a translation by (dx, dy)."""

@@ -14,6 +14,8 @@ import numpy as np
 from wamival.check import check_image
 from wamival.types import Frame
 
+__all__ = ["busiest_window", "contact_sheet"]
+
 _MOVING = (60, 220, 60)
 _STILL = (230, 140, 40)
 _CROP = (40, 40, 230)

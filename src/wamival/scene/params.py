@@ -16,6 +16,8 @@ from typing import Any
 
 from wamival.config import FRAME_RATE_HZ, RealismConfig
 
+__all__ = ["PRESET_SHAPES", "PRESETS", "preset", "SceneParams"]
+
 
 @dataclass(frozen=True)
 class SceneParams(RealismConfig):

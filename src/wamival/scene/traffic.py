@@ -18,6 +18,8 @@ import numpy as np
 from wamival.scene.params import SceneParams
 from wamival.scene.world import World, vehicle_tones
 
+__all__ = ["simulate", "Traffic", "VehicleStates"]
+
 
 @dataclass(frozen=True, eq=False)
 class VehicleStates:

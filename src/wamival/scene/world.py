@@ -15,6 +15,20 @@ import numpy as np
 
 from wamival.scene.params import SceneParams
 
+__all__ = [
+    "build_objects",
+    "build_roads",
+    "build_world",
+    "cell_of",
+    "hash_uniform",
+    "render_ground",
+    "Road",
+    "shadow_offset",
+    "value_noise",
+    "vehicle_tones",
+    "World",
+]
+
 _STRIP_ROWS = 512
 _PAD = 8
 

@@ -62,6 +62,16 @@ from wamival.track.kalman import (
 )
 from wamival.types import FrameDetections, Track, TrackStep
 
+__all__ = [
+    "assign",
+    "FrameTracks",
+    "gate_pairs",
+    "MultiTargetTracker",
+    "MultiTrackResult",
+    "resume_multi_tracker",
+    "run_multi_tracker",
+]
+
 
 @dataclass(frozen=True, eq=False)
 class FrameTracks:

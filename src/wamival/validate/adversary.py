@@ -55,6 +55,19 @@ from wamival.dnntest.model import ModelWrapper
 from wamival.types import FrameRecord, TrackStep
 from wamival.vocab import ADVERSARY_CRITERIA, STRATEGIES, auto_engine, engine_norms, one_of
 
+__all__ = [
+    "Adversary",
+    "Decoy",
+    "engine_for",
+    "make_strategy",
+    "Miss",
+    "OutputGoal",
+    "perturbation_norms",
+    "Shift",
+    "Strategy",
+    "WindowAttack",
+]
+
 
 def _logit(p: float) -> float:
     return float(np.log(p / (1.0 - p)))

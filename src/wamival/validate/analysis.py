@@ -36,6 +36,26 @@ from scipy import stats
 from wamival.validate.records import RunKey, RunRecord
 from wamival.vocab import DISTANCES, INTERVALS
 
+__all__ = [
+    "Q2_TOLERANCE",
+    "analyse",
+    "Analysis",
+    "binomial_interval",
+    "convergence_case",
+    "ConvergenceCase",
+    "ConvergenceSummary",
+    "CoverageSummary",
+    "distance_unit",
+    "heat_map",
+    "HeatMap",
+    "monotonicity",
+    "MonotonicityCase",
+    "MonotonicitySummary",
+    "Setting",
+    "setting_of",
+    "ViolationRate",
+]
+
 Setting = tuple[str, str, float]
 """(strategy, norm, attack budget epsilon_0) of a group of runs."""
 

@@ -33,6 +33,8 @@ import numpy as np
 from wamival.check import check_array
 from wamival.vocab import DISTANCES
 
+__all__ = ["dist_loc", "track_distances", "TrackDistances"]
+
 
 def dist_loc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Euclidean distance between locations.

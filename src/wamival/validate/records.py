@@ -18,6 +18,8 @@ from wamival.check import check_array
 from wamival.validate.distance import TrackDistances, track_distances
 from wamival.vocab import NORMS, STRATEGIES
 
+__all__ = ["RunKey", "RunRecord"]
+
 
 @dataclass(frozen=True, order=True)
 class RunKey:

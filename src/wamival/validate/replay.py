@@ -50,6 +50,25 @@ from wamival.track.multi import MultiTrackResult, resume_multi_tracker, run_mult
 from wamival.track.tracker import resume_track, run_tracker
 from wamival.types import Candidates, Detection, Frame, FrameDetections, FrameRecord, LPPlacement, Track
 
+__all__ = [
+    "CACHE_FORMAT",
+    "META_FILE",
+    "attacked_detections",
+    "build_cache",
+    "cache_key",
+    "clean_multi",
+    "clean_tracks",
+    "load_detections",
+    "load_record",
+    "Perturbation",
+    "replay",
+    "replay_frame",
+    "replay_run",
+    "ReplayCache",
+    "resume_target",
+    "save_record",
+]
+
 #: Format version of a cache directory.
 CACHE_FORMAT = 1
 META_FILE = "meta.json"

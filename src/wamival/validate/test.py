@@ -29,6 +29,8 @@ from wamival.validate.adversary import Adversary, Strategy, perturbation_norms
 from wamival.validate.records import RunKey, RunRecord
 from wamival.validate.replay import ReplayCache, replay_frame, replay_run, resume_target
 
+__all__ = ["multi_damage", "run_test"]
+
 
 def run_test(
     cache: ReplayCache,
