@@ -95,12 +95,21 @@ class RegistrationConfig:
 
 @dataclass(frozen=True)
 class BackgroundConfig:
-    """Per-pixel median of the L previous frames aligned to the current one."""
+    """Per-pixel median of the L previous frames aligned to the current one.
+
+    ``min_frames``: where fewer than L of the previous frames saw a pixel (the border strips of a
+    moving camera), the background is the median of the frames that did, when there are at least
+    ``min(min_frames, n_frames)`` of them; ``min_frames >= n_frames`` keeps only pixels every frame
+    saw (the paper's rule). 1 was best of 1, 2, 3 and 5 on the tuning scene (seed 7, full-frame F1).
+    """
 
     n_frames: int = 5
     illumination_cell: int = 64
+    min_frames: int = 1
 
     def __post_init__(self) -> None:
+        _require(self.min_frames >= 1, "background.min_frames",
+                 "must be >= 1 (>= background.n_frames: only pixels every previous frame saw)")
         _require(self.n_frames >= 2, "background.n_frames", "(L) must be >= 2; the paper uses 4 or 5")
         _require(self.illumination_cell >= 0, "background.illumination_cell", "must be >= 0 (0 disables)")
 

@@ -14,9 +14,16 @@ Data layout (chosen for speed, measured in ``bench/detect_throughput.py``):
   two middle values rounded down, as uint8.
 - The L aligned frames are returned so that the CNN windows (current + N previous aligned frames,
   N <= L) reuse the same warps.
-- Invalid pixels (not covered by every aligned frame) come from intersecting the L warped frame
-  outlines (convex quadrilaterals, shrunk by one pixel for the bilinear footprint), not from warping L
-  masks.
+- Pixels covered by every aligned frame come from intersecting the L warped frame outlines (convex
+  quadrilaterals, shrunk by one pixel for the bilinear footprint), not from warping L masks.
+- Border strips (issue 9 item 6): a moving camera leaves strips along the frame edges that only some
+  of the L previous frames saw. There the background is the median of the frames that did see the
+  pixel (the same uint8 rule: the middle value, or the two middle values averaged and rounded down),
+  when at least ``background.min_frames`` of them did; those pixels are valid too. Only the tiles of
+  ``BORDER_TILE`` px that hold a pixel outside the all-frames region are visited, and coverage there
+  is exact per pixel (the pixel mapped back into each older frame lies inside it, one pixel in). In
+  those strips each aligned frame is filled with the background where it saw nothing, so the CNN
+  windows there show a still scene in the previous channels rather than black.
 - Light changes: after the median, the background's local mean is matched to the current frame's on
   a coarse grid of ``background.illumination_cell`` px cells (masked to valid pixels), upsampled
   bilinearly. This removes slow global and regional brightness changes and leaves small vehicles,
@@ -49,10 +56,10 @@ class BackgroundResult:
     background : ndarray of shape (H, W), uint8
         Per-pixel median of the L aligned previous frames, illumination-matched to the current frame.
     valid : ndarray of shape (H, W), bool
-        True where every aligned frame covers the pixel.
+        True where every aligned frame covers the pixel, or at least ``background.min_frames`` do.
     aligned : ndarray of shape (L, H, W), uint8
         The L previous frames warped into the current frame, most recent first (``aligned[0]`` is
-        frame t-1); 0 outside each frame's footprint.
+        frame t-1); outside a frame's footprint, the background where it is valid, else 0.
     cur_from_older : ndarray of shape (L, 3, 3), float64
         ``cur_from_older[k]`` maps frame t-1-k into the current frame t.
     """
@@ -95,6 +102,71 @@ def median_uint8(stack: np.ndarray) -> np.ndarray:
         return part[n // 2].copy()
     upper = np.partition(stack, n // 2, axis=0)[n // 2]
     return ((part[(n - 1) // 2].astype(np.uint16) + upper) >> 1).astype(np.uint8)
+
+
+BORDER_TILE = 256
+
+
+def border_median(aligned: np.ndarray, background: np.ndarray, valid: np.ndarray, cur_from_olders: np.ndarray,
+                  min_frames: int) -> None:
+    """Extend the background into the strips that only some aligned frames saw (in place).
+
+    Parameters
+    ----------
+    aligned : ndarray of shape (L, H, W), uint8
+        The warped previous frames (0 outside each footprint); filled with the background where a
+        frame saw nothing and the pixel becomes valid.
+    background : ndarray of shape (H, W), uint8
+        The all-frames median; set to the median of the covering frames on the new valid pixels.
+    valid : ndarray of shape (H, W), bool
+        The all-frames region (:func:`footprint_mask`); pixels seen by ``min_frames`` or more frames
+        are added.
+    cur_from_olders : ndarray of shape (L, 3, 3)
+        Maps each older frame into the current one.
+    min_frames : int
+        Frames that must have seen a pixel for it to get a background.
+    """
+    n, h, w = aligned.shape
+    if min_frames >= n:
+        return
+    older_from_cur = np.stack([np.linalg.inv(hom) for hom in cur_from_olders])
+    t = BORDER_TILE
+    for y0 in range(0, h, t):
+        for x0 in range(0, w, t):
+            y1, x1 = min(y0 + t, h), min(x0 + t, w)
+            tile_valid = valid[y0:y1, x0:x1]
+            if tile_valid.all():
+                continue
+            ys, xs = np.mgrid[y0:y1, x0:x1]
+            pts = np.stack([xs.ravel(), ys.ravel(), np.ones(xs.size)]).astype(np.float64)
+            covered = np.empty((n, pts.shape[1]), dtype=bool)
+            for k, hom in enumerate(older_from_cur):
+                q = hom @ pts
+                x, y = q[0] / q[2], q[1] / q[2]
+                covered[k] = (q[2] > 0) & (x >= 1) & (x <= w - 2) & (y >= 1) & (y <= h - 2)
+            count = covered.sum(axis=0)
+            new = ~tile_valid.ravel() & (count >= min_frames)
+            if not new.any():
+                continue
+            cov = covered[:, new]
+            vals = np.where(cov, aligned[:, y0:y1, x0:x1].reshape(n, -1)[:, new], np.uint16(0xFFFF))
+            vals = np.sort(vals.astype(np.uint16), axis=0)
+            c = count[new]
+            lo = np.take_along_axis(vals, ((c - 1) // 2)[None], axis=0)[0]
+            hi = np.take_along_axis(vals, (c // 2)[None], axis=0)[0]
+            med = ((lo + hi) >> 1).astype(np.uint8)
+            bg_tile = background[y0:y1, x0:x1].reshape(-1)
+            bg_tile[new] = med
+            background[y0:y1, x0:x1] = bg_tile.reshape(y1 - y0, x1 - x0)
+            flat_valid = tile_valid.ravel().copy()
+            flat_valid[new] = True
+            valid[y0:y1, x0:x1] = flat_valid.reshape(y1 - y0, x1 - x0)
+            for k in range(n):
+                fill = np.flatnonzero(new)[~cov[k]]
+                if fill.size:
+                    tile = aligned[k, y0:y1, x0:x1].reshape(-1).copy()
+                    tile[fill] = med[~cov[k]]
+                    aligned[k, y0:y1, x0:x1] = tile.reshape(y1 - y0, x1 - x0)
 
 
 def _median3(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -179,7 +251,7 @@ class BackgroundModel:
     Parameters
     ----------
     config : BackgroundConfig
-        ``n_frames`` (L) and ``illumination_cell``.
+        ``n_frames`` (L), ``illumination_cell`` and ``min_frames``.
 
     Notes
     -----
@@ -243,6 +315,7 @@ class BackgroundModel:
                                     borderMode=cv2.BORDER_CONSTANT, borderValue=0)
             valid = footprint_mask(image.shape, cur_from_older)
             background = median_uint8(aligned)
+            border_median(aligned, background, valid, cur_from_older, self.config.min_frames)
             background = match_illumination(background, image, valid, self.config.illumination_cell)
             result = BackgroundResult(background, valid, aligned, cur_from_older)
         self._push(image, cur_from_prev)

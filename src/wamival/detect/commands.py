@@ -200,12 +200,15 @@ def run_evaluate(args: argparse.Namespace, config: Config) -> int:
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
-    o = result["overall"]
-    print(f"frames {len(result['per_frame'])}  radius {args.radius:g} px  (observable region)")
-    print(f"precision {o['precision']:.3f}  recall {o['recall']:.3f}  F1 {o['f1']:.3f}  "
+    o, ff = result["overall"], result["full_frame"]
+    print(f"frames {len(result['per_frame'])}  radius {args.radius:g} px")
+    print(f"full frame: precision {ff['precision']:.3f}  recall {ff['recall']:.3f}  F1 {ff['f1']:.3f}  "
+          f"(tp {ff['tp']}, fp {ff['fp']}, fn {ff['fn']})")
+    print(f"observable region (vehicles the current and the L previous frames all saw): precision "
+          f"{o['precision']:.3f}  recall {o['recall']:.3f}  F1 {o['f1']:.3f}  "
           f"(tp {o['tp']}, fp {o['fp']}, fn {o['fn']})")
-    ff = result["full_frame"]
-    print(f"full frame: precision {ff['precision']:.3f}  recall {ff['recall']:.3f}  F1 {ff['f1']:.3f}")
+    if result.get("stages"):
+        print("  stages, observable region:")
     for name, s in result.get("stages", {}).items():
         label = {"background": "background only", "dr": "+ N_dr", "final": "+ rules + N_lp"}[name]
         print(f"  {label:16s} precision {s['precision']:.3f}  recall {s['recall']:.3f}  F1 {s['f1']:.3f}")

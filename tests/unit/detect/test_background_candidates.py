@@ -117,3 +117,72 @@ def test_illumination_matching_follows_a_smooth_ramp() -> None:
     out = match_illumination(bg, img, valid, 32)
     err = np.abs(out.astype(int) - img.astype(int))[48:-48, 88:-48]
     assert err.mean() < 1.5 and err.max() <= 4
+
+
+def _panning(n_frames: int, step: int, *, shape: tuple[int, int] = (120, 200), seed: int = 3,
+             vehicle: tuple[int, int] | None = None) -> tuple[list[np.ndarray], np.ndarray]:
+    """Frames panning right by ``step`` whole px per frame over a fixed ground (each with its own noise),
+    so frame t-k is frame t shifted by k * step px, exactly; optionally a bright 6x4 vehicle moving 3 px
+    per frame down at ground column ``vehicle[0]`` from row ``vehicle[1]``."""
+    h, w = shape
+    ground = texture((h, w + step * n_frames), seed).astype(np.int16)
+    rng = np.random.default_rng(seed)
+    frames = []
+    for t in range(n_frames):
+        img = ground[:, step * t:step * t + w] + rng.integers(-6, 7, (h, w))
+        if vehicle is not None:
+            x, y = vehicle[0] - step * t, vehicle[1] + 3 * t
+            img[max(y, 0):y + 4, max(x, 0):max(x + 6, 0)] += 80
+        frames.append(np.clip(img, 0, 255).astype(np.uint8))
+    shift = np.array([[1.0, 0, -step], [0, 1, 0], [0, 0, 1]])  # cur_from_prev: content moves left
+    return frames, shift
+
+
+def test_border_strip_background_is_the_median_of_the_frames_that_saw_it() -> None:
+    step, n = 9, 5
+    frames, shift = _panning(n + 1, step)
+    model = BackgroundModel(BackgroundConfig(n_frames=n, illumination_cell=0, min_frames=2))
+    for f in frames[:n]:
+        model.update(f, None if not model._frames else shift)
+    r = model.update(frames[n], shift)
+    h, w = frames[0].shape
+    # brute force: pixel x of frame n is pixel x + k*step of frame n - k, seen when that lies in [1, w-2]
+    for x in range(w - 5 * step, w - 1):
+        seen = [frames[n - k][1:h - 1, x + k * step] for k in range(1, n + 1) if x + k * step <= w - 2]
+        if len(seen) < 2:
+            assert not r.valid[1:h - 1, x].any()
+            continue
+        want = np.floor(np.median(np.stack(seen).astype(np.float64), axis=0) + 1e-9)
+        if len(seen) % 2 == 0:  # mean of the two middle values, rounded down, as in median_uint8
+            srt = np.sort(np.stack(seen).astype(np.int64), axis=0)
+            want = (srt[len(seen) // 2 - 1] + srt[len(seen) // 2]) // 2
+        assert r.valid[1:h - 1, x].all(), x
+        np.testing.assert_array_equal(r.background[1:h - 1, x], want.astype(np.uint8), err_msg=f"x={x}")
+        # a frame that did not see the pixel shows the background there, not black
+        for k in range(1, n + 1):
+            if x + k * step > w - 2:
+                np.testing.assert_array_equal(r.aligned[k - 1, 1:h - 1, x], want.astype(np.uint8))
+
+
+def test_min_frames_of_all_keeps_the_paper_rule() -> None:
+    frames, shift = _panning(6, 9)
+    model = BackgroundModel(BackgroundConfig(min_frames=5))
+    for f in frames[:5]:
+        model.update(f, None if not model._frames else shift)
+    r = model.update(frames[5], shift)
+    np.testing.assert_array_equal(r.valid, footprint_mask(frames[0].shape, r.cur_from_older))
+    assert not r.aligned[4][r.valid.shape[0] // 2, -10:].any(), "outside its footprint a frame stays 0"
+
+
+@pytest.mark.parametrize(("min_frames", "found"), [(1, True), (5, False)])
+def test_vehicle_in_the_border_strip_is_a_candidate(min_frames: int, found: bool) -> None:
+    """A vehicle where only the last two previous frames saw the ground (the right-hand strip)."""
+    step = 12
+    frames, shift = _panning(6, step, vehicle=(200 + 5 * step - 20, 30))
+    model = BackgroundModel(BackgroundConfig(min_frames=min_frames))
+    for f in frames[:5]:
+        model.update(f, None if not model._frames else shift)
+    r = model.update(frames[5], shift)
+    cands = find_candidates(frames[5], r.background, r.valid)
+    near = [c for c in cands.xy if abs(c[0] - 182.5) < 4 and abs(c[1] - 46.5) < 4]
+    assert bool(near) is found, cands.xy

@@ -40,7 +40,8 @@ def test_train_detect_evaluate(scene_dir: Path, tmp_path: Path, capsys: pytest.C
     assert result["overall"]["f1"] > 0.8
     assert len(result["per_frame"]) == 3  # frames 6..8: the first 5 are warm-up
     assert main(["evaluate", str(scene_dir), str(csv)]) == 0
-    assert "+ N_dr" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert "+ N_dr" in text and text.splitlines()[1].startswith("full frame: precision")
 
 
 def test_detect_with_bad_models_dir(scene_dir: Path, tmp_path: Path,
