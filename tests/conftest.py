@@ -3,6 +3,7 @@ that would be skipped fails instead, naming what is missing: on CI a missing ``.
 a missing dev dependency or a missing Chromium is a broken setup, not a pass.
 
 Locally (``CI`` unset) skips stay skips, so the suite runs on a machine without the shared data.
+Tests marked ``gpu`` (they need a CUDA device) skip with their reason even with ``CI=true``.
 """
 
 from __future__ import annotations
@@ -39,7 +40,9 @@ def _fail_instead(report: pytest.TestReport | pytest.CollectReport) -> None:
 def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo):  # noqa: ARG001
     outcome = yield
     report = outcome.get_result()
-    if ci_strict() and report.skipped and not hasattr(report, "wasxfail"):
+    # a test marked gpu needs hardware a CI machine may lack: its skip stays a skip
+    if (ci_strict() and report.skipped and not hasattr(report, "wasxfail")
+            and item.get_closest_marker("gpu") is None):
         _fail_instead(report)
 
 

@@ -28,6 +28,14 @@ MODULES = {
         def test_known():
             assert False
     """,
+    "test_gpu.py": """
+        import pytest
+        @pytest.mark.gpu
+        def test_on_the_gpu():
+            pytest.skip("no CUDA device here")
+        def test_not_marked():
+            pytest.skip("no CUDA device here")
+    """,
     "test_dependency.py": """
         import pytest
         pytest.importorskip("no_such_dev_dep_xyz", reason="no_such_dev_dep_xyz is a dev dependency")
@@ -69,3 +77,10 @@ def test_skips_stay_skips_off_ci(tmp_path: Path, ci: str | None) -> None:
     assert "1 passed, 1 skipped, 1 xfailed" in out.stdout
     dep = _run(tmp_path, "test_dependency.py", ci)
     assert dep.returncode == pytest.ExitCode.NO_TESTS_COLLECTED and "1 skipped" in dep.stdout, dep.stdout
+
+
+def test_a_gpu_test_skips_under_ci_but_only_when_marked(tmp_path: Path) -> None:
+    out = _run(tmp_path, "test_gpu.py", "true")
+    assert "FAILED test_gpu.py::test_not_marked" in out.stdout, out.stdout
+    assert "FAILED test_gpu.py::test_on_the_gpu" not in out.stdout
+    assert "1 failed, 1 skipped" in out.stdout, out.stdout

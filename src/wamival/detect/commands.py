@@ -167,7 +167,12 @@ def evaluate_files(scene_dir: Path, detections: Path, *, config: Config, radius:
     frame.
     """
     from wamival.detect.detections_io import read_detections_csv
-    from wamival.detect.evaluate import evaluate_detections, evaluate_points, observable_truths
+    from wamival.detect.evaluate import (
+        evaluate_detections,
+        evaluate_points,
+        observable_points,
+        observable_truths,
+    )
     from wamival.scene.directory import open_scene
 
     scene = open_scene(scene_dir)
@@ -183,13 +188,18 @@ def evaluate_files(scene_dir: Path, detections: Path, *, config: Config, radius:
     seen = observable_truths(truths, homs, scene.shape, config.background.n_frames)
     result: dict[str, Any] = {"scene": str(scene_dir), "detections": str(detections), "radius": radius,
                               "region": "observable (covered by the L previous frames)"}
-    final = evaluate_detections(frames, seen, radius)
+
+    def in_region(points: dict) -> dict:
+        return observable_points(points, homs, scene.shape, config.background.n_frames)
+
+    final_points = {fd.frame: fd.xy for fd in frames if "warm-up" not in fd.flags}
+    final = evaluate_points(in_region(final_points), seen, radius)
     result["overall"] = final["overall"]
     result["per_frame"] = final["per_frame"]
     result["full_frame"] = evaluate_detections(frames, truths, radius)["overall"]
     stages = read_stages(detections, config.refine.dr_threshold)
     if stages is not None:
-        result["stages"] = {name: evaluate_points(points, seen, radius)["overall"]
+        result["stages"] = {name: evaluate_points(in_region(points), seen, radius)["overall"]
                             for name, points in stages.items()}
         result["stages"]["final"] = final["overall"]
     return result

@@ -163,6 +163,19 @@ def observable(xy: np.ndarray, shape: tuple[int, int], cur_from_olders: Sequence
     return inside
 
 
+def _cur_from_olders(frame: int, cur_from_prev: Mapping[int, np.ndarray], n_frames: int) -> list[np.ndarray]:
+    """Homographies from each of the ``n_frames`` frames before ``frame`` into it (fewer when unknown)."""
+    homs = []
+    acc = np.eye(3)
+    for k in range(n_frames):
+        h = cur_from_prev.get(frame - k)
+        if h is None:
+            break
+        acc = acc @ h
+        homs.append(acc.copy())
+    return homs
+
+
 def observable_truths(truths: Mapping[int, GroundTruth], cur_from_prev: Mapping[int, np.ndarray],
                       shape: tuple[int, int], n_frames: int) -> dict[int, GroundTruth]:
     """Each frame's ground truth restricted to vehicles that the L = ``n_frames`` previous frames saw.
@@ -172,16 +185,21 @@ def observable_truths(truths: Mapping[int, GroundTruth], cur_from_prev: Mapping[
     """
     out = {}
     for frame, truth in truths.items():
-        homs = []
-        acc = np.eye(3)
-        for k in range(n_frames):
-            h = cur_from_prev.get(frame - k)
-            if h is None:
-                break
-            acc = acc @ h
-            homs.append(acc.copy())
+        homs = _cur_from_olders(frame, cur_from_prev, n_frames)
         if len(homs) < n_frames:
             out[frame] = truth.select(np.zeros(len(truth), dtype=bool))
             continue
         out[frame] = truth.select(observable(truth.xy, shape, homs))
+    return out
+
+
+def observable_points(points: Mapping[int, np.ndarray], cur_from_prev: Mapping[int, np.ndarray],
+                      shape: tuple[int, int], n_frames: int) -> dict[int, np.ndarray]:
+    """Each frame's (D, 2) points (x, y) restricted to the region :func:`observable_truths` keeps, so
+    that detections in the border strips are neither hits nor false alarms of the observable region."""
+    out = {}
+    for frame, xy in points.items():
+        homs = _cur_from_olders(frame, cur_from_prev, n_frames)
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        out[frame] = xy[observable(xy, shape, homs)] if len(homs) == n_frames else xy[:0]
     return out

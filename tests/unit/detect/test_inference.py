@@ -85,9 +85,12 @@ def test_fold_leaves_the_trained_network_untouched_and_needs_eval_mode() -> None
         fold_batch_norm(models.dr.layers)
 
 
-@pytest.mark.skipif(not inference.cpu_has_bf16(), reason="this CPU has neither AVX-512 BF16 nor AMX")
-def test_bf16_is_close_to_fp32_and_keeps_decisions_away_from_the_threshold() -> None:
+def test_bf16_is_close_to_fp32_or_refused_where_the_cpu_lacks_it() -> None:
     models = _models()
+    if not inference.cpu_has_bf16():  # the error path; the numbers are checked where the CPU has it
+        with pytest.raises(ValueError, match="neither AVX-512 BF16 nor AMX"):
+            InferenceNets(models, precision="bf16", device="cpu")
+        return
     dr_x, lp_x = _windows(200, 21), _windows(20, 45)
     fp32 = InferenceNets(models, precision="fp32", device="cpu")
     bf16 = InferenceNets(models, precision="bf16", device="cpu")
@@ -114,8 +117,8 @@ def test_config_rejects_unknown_precision_and_device() -> None:
         Config().with_overrides(["cnn.device=tpu"])
 
 
-@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA; the error is for those without")
-def test_cuda_without_cuda_is_a_clear_error_before_the_first_frame() -> None:
+def test_cuda_without_cuda_is_a_clear_error_before_the_first_frame(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     config = Config().with_overrides(["cnn.device=cuda"])
     with pytest.raises(ValueError, match=r"cnn.device = 'cuda' but this PyTorch .* set cnn.device = 'auto'"):
         Detector(config, _models())
@@ -128,6 +131,7 @@ def test_bf16_without_cpu_support_is_a_clear_error(monkeypatch: pytest.MonkeyPat
         InferenceNets(_models(), precision="bf16", device="cpu")
 
 
+@pytest.mark.gpu
 @pytest.mark.skipif(not torch.cuda.is_available(), reason=NO_CUDA)
 @pytest.mark.parametrize("precision", ["fp32", "bf16"])
 def test_cuda_agrees_with_the_cpu(precision: str) -> None:

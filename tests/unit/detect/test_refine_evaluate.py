@@ -7,7 +7,7 @@ import pytest
 
 from wamival.config import CNNConfig, RefineConfig
 from wamival.detect.candidates import Candidates
-from wamival.detect.evaluate import Counts, count_frame, match_points, observable
+from wamival.detect.evaluate import Counts, count_frame, match_points, observable, observable_points
 from wamival.detect.refine import (
     LPPlacement,
     detections_from_outputs,
@@ -124,3 +124,14 @@ def test_observable_region() -> None:
     shift = np.array([[1, 0, 30.0], [0, 1, 0], [0, 0, 1]])
     inside = observable(np.array([[10.0, 50], [60, 50], [99, 50]]), (100, 100), [shift])
     np.testing.assert_array_equal(inside, [False, True, True])
+
+
+def test_observable_points_use_the_l_previous_frames() -> None:
+    """Camera panning 30 px per frame: with L = 2, frame 3 saw points right of x = 60 in both frames
+    before it (x >= 61 with the 1 px margin); frame 2 lacks two previous homographies."""
+    shift = np.array([[1, 0, 30.0], [0, 1, 0], [0, 0, 1]])
+    homs = {2: shift, 3: shift}
+    pts = np.array([[10.0, 50], [45, 50], [70, 50]])
+    got = observable_points({2: pts, 3: pts}, homs, (100, 100), 2)
+    np.testing.assert_array_equal(got[3], pts[2:])
+    assert got[2].shape == (0, 2)
