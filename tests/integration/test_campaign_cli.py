@@ -112,16 +112,22 @@ def test_grid_outside_the_track_and_missing_directories(scene_dir: Path, tmp_pat
     assert not out.exists()
 
 
-def test_resume_with_a_store_of_another_config_is_refused(scene_dir: Path, tmp_path: Path, capsys) -> None:
+def test_resume_with_a_store_of_another_config_is_refused(scene_dir: Path, tmp_path: Path, capsys,
+                                                         monkeypatch: pytest.MonkeyPatch) -> None:
     from wamival.campaign.campaign import prepare_campaign
     from wamival.campaign.campaign_config import CampaignConfig
     from wamival.config import Config
+    from wamival.detect import inference
 
     out = tmp_path / "out"
     first = CampaignConfig.from_toml(_toml(tmp_path / "a.toml", scene_dir))
     prepare_campaign(first, config=Config(), out=out).store.close()  # a store, no runs yet
     other = _toml(tmp_path / "b.toml", scene_dir, "distance = \"mean\"\n")
     _fails(["campaign", str(other), "--out", str(out), "--resume"], capsys, "different config", "distance")
+    same = str(_toml(tmp_path / "a.toml", scene_dir))
+    monkeypatch.setattr(inference, "cpu_has_bf16", lambda: True)  # the refusal comes before any CNN runs
+    _fails(["--set", "cnn.precision=bf16", "campaign", same, "--out", str(out), "--resume"], capsys,
+           "made with cnn.precision = fp32 and this run asks for bf16", "--set cnn.precision=fp32")
     _fails(["campaign", str(_toml(tmp_path / "a.toml", scene_dir)), "--out", str(out)], capsys, "--resume")
     assert not (out / "cache").exists()
 

@@ -210,10 +210,15 @@ def prepare_campaign(campaign: CampaignConfig, *, config: Config, out: str | Pat
     from wamival.detect.models import check_models_match
 
     check_models_match(models, run_config.cnn, context="campaign: ")
+    from wamival.detect.inference import inference_nets
+
+    # an unavailable cnn.device or cnn.precision fails here, before the store or the cache is made
+    inference_nets(models, precision=run_config.cnn.precision, device=run_config.cnn.device)
     points = {t: truths[first].position_of(t) for t in targets}
     store_config = {"campaign": dataclasses.asdict(campaign), "config": run_config.to_dict(),
                     "models_sha256": models_digest(models)}
-    store = open_store(out / STORE_FILENAME, store_config, resume=resume)
+    store = open_store(out / STORE_FILENAME, store_config, resume=resume,
+                       fixed={"cnn.precision": run_config.cnn.precision})
     return PreparedCampaign(campaign, run_config, out, scene, targets, points, models, store,
                             None if cache_dir is None else Path(cache_dir))
 

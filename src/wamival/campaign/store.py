@@ -12,7 +12,9 @@ Layout
     distances, the same-location distance and the record's ``extra`` results.
 ``meta``
     ``config`` (the campaign configuration as canonical JSON: sorted keys, no spaces), ``config_hash``
-    (its SHA-256), ``wamival_version``, ``schema_version`` and ``created_at``.
+    (its SHA-256), ``wamival_version``, ``schema_version``, ``created_at``, and the settings a resumed
+    campaign must share with the store, each under its own key (``cnn.precision``: the clean run
+    and every replay run in one precision).
 
 The file is in WAL mode with full synchronisation and every record is its own transaction, so a
 campaign killed at any moment keeps every run that finished; :meth:`ResultsStore.done_keys` tells a
@@ -201,7 +203,8 @@ def _read_meta(db: sqlite3.Connection, path: Path) -> dict[str, str]:
     return meta
 
 
-def open_store(path: str | Path, config: Any, *, resume: bool) -> ResultsStore:
+def open_store(path: str | Path, config: Any, *, resume: bool,
+               fixed: Mapping[str, str] | None = None) -> ResultsStore:
     """Create a results store for ``config``, or reopen one made by the same config.
 
     Parameters
@@ -213,15 +216,20 @@ def open_store(path: str | Path, config: Any, *, resume: bool) -> ResultsStore:
     resume : bool
         Reopen an existing store (it must have been made by an equal config). Without it an existing
         file is refused. With it a missing file is created.
+    fixed : mapping of str to str, optional
+        Settings recorded under their own meta keys (e.g. ``{"cnn.precision": "bf16"}``); resuming
+        with another value is refused with a message naming the setting, before the config check.
 
     Raises
     ------
     FileExistsError
         ``path`` exists and ``resume`` is false.
     ValueError
-        ``resume`` and the store was made by a different config, or ``path`` is not a store.
+        ``resume`` and the store was made by a different config or fixed setting, or ``path`` is not a
+        store.
     """
     path = Path(path)
+    fixed = dict(fixed or {})
     text = canonical_json(config)
     digest = config_hash(config)
     if path.exists():
@@ -231,6 +239,14 @@ def open_store(path: str | Path, config: Any, *, resume: bool) -> ResultsStore:
             )
         db = _connect(path)
         meta = _read_meta(db, path)
+        for key, value in fixed.items():
+            if key in meta and meta[key] != value:
+                db.close()
+                raise ValueError(
+                    f"store {path} was made with {key} = {meta[key]} and this run asks for {value}: a "
+                    f"campaign keeps one {key} for its clean run and every replay; resume with --set "
+                    f"{key}={meta[key]} or use a new --out"
+                )
         if meta["config_hash"] != digest:
             db.close()
             diff = _config_difference(json.loads(meta["config"]), json.loads(text)) or [
@@ -251,6 +267,7 @@ def open_store(path: str | Path, config: Any, *, resume: bool) -> ResultsStore:
             [
                 ("config", text), ("config_hash", digest), ("wamival_version", __version__),
                 ("schema_version", str(SCHEMA_VERSION)), ("created_at", now),
+                *fixed.items(),
             ],
         )
     return ResultsStore(db, path)

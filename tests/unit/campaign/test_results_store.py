@@ -71,6 +71,18 @@ def test_resume_with_a_different_config_is_refused_naming_the_difference(tmp_pat
         assert len(store) == 1  # key order does not matter: the config is canonical JSON
 
 
+def test_resume_with_another_precision_is_refused_naming_it(tmp_path):
+    path = tmp_path / "r.sqlite"
+    with open_store(path, CONFIG, resume=False, fixed={"cnn.precision": "bf16"}) as store:
+        store.put(_record())
+        assert store.meta["cnn.precision"] == "bf16"
+    with pytest.raises(ValueError, match=r"made with cnn.precision = bf16 and this run asks for fp32.*"
+                                         r"--set cnn.precision=bf16"):
+        open_store(path, CONFIG, resume=True, fixed={"cnn.precision": "fp32"})
+    with open_store(path, CONFIG, resume=True, fixed={"cnn.precision": "bf16"}) as store:
+        assert len(store) == 1
+
+
 def test_resume_of_a_missing_store_creates_it(tmp_path):
     with open_store(tmp_path / "sub" / "new.sqlite", CONFIG, resume=True) as store:
         assert len(store) == 0
