@@ -39,6 +39,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="models directory or a user's pair as module:function (default: the package's "
                         "trained pair)")
     p.add_argument("--out", required=True, type=Path, metavar="CSV")
+    p.add_argument("--executor", choices=("local", "ray"), default="local",
+                   help="with --workers N > 1 or ray: split the sequence into chunks overlapping by L frames "
+                        "on local processes or Ray, and merge (the same detections as one process)")
+    p.add_argument("--workers", type=int, default=1, metavar="N",
+                   help="chunks run at once (default 1: this process, one pass)")
+    p.add_argument("--ray-address", metavar="ADDR", default=None,
+                   help="address of a running Ray cluster (with --executor ray; the scene and models "
+                        "directories must be at the same path on every node)")
     p.set_defaults(func=run_detect)
 
     p = subparsers.add_parser("evaluate", help="precision / recall / F1 of detections against ground truth",
@@ -147,14 +155,27 @@ def run_detect(args: argparse.Namespace, config: Config) -> int:
     from wamival.scene.directory import open_scene
 
     _set_threads(config)
-    scene = open_scene(args.scene)
-    models = resolve_models(args.models, config.cnn)
-    records = detect_scene(scene, config=config, models=models)
+    if args.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    if args.ray_address is not None and args.executor != "ray":
+        raise ValueError("--ray-address needs --executor ray")
+    chunked = args.executor == "ray" or args.workers > 1
+    if chunked:
+        from wamival.campaign.executors import make_executor
+        from wamival.detect.chunked import detect_scene_chunked
+
+        executor = make_executor(args.executor, workers=args.workers, ray_address=args.ray_address)
+        records = detect_scene_chunked(args.scene, config=config, executor=executor, models=args.models)
+    else:
+        scene = open_scene(args.scene)
+        models = resolve_models(args.models, config.cnn)
+        records = detect_scene(scene, config=config, models=models)
     write_detections_csv(args.out, [r.detections for r in records])
     write_stages(args.out, records)
     n = sum(len(r.detections) for r in records)
     failed = [r.frame for r in records if "registration-failed" in r.flags]
     print(f"wrote {args.out}: {n} detections in {len(records)} frames"
+          + (f" ({args.executor}, {args.workers} chunks)" if chunked else "")
           + (f"; registration failed on frames {failed}" if failed else ""))
     return 0
 
