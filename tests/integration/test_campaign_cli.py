@@ -20,18 +20,6 @@ thresholds = [5.0, 20.0]
 """
 
 
-@pytest.fixture(scope="module")
-def scene_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from wamival.scene.directory import write_scene
-    from wamival.scene.params import preset
-    from wamival.scene.synthetic import make_scene
-
-    root = tmp_path_factory.mktemp("campaign_scene") / "scene"
-    params = preset("small").replace(height=512, width=512)
-    write_scene(make_scene("small", seed=1, frames=14, params=params), root)
-    return root
-
-
 def _toml(path: Path, scene: Path, extra: str = "") -> Path:
     path.write_text(f'scene = "{scene}"\n{GRID}{extra}', encoding="utf-8")
     return path

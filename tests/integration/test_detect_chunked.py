@@ -14,18 +14,6 @@ pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def scene_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from wamival.scene.directory import write_scene
-    from wamival.scene.params import preset
-    from wamival.scene.synthetic import make_scene
-
-    root = tmp_path_factory.mktemp("chunked_scene") / "scene"
-    params = preset("small").replace(height=512, width=512)
-    write_scene(make_scene("small", seed=2, frames=12, params=params), root)
-    return root
-
-
-@pytest.fixture(scope="module")
 def single_process(scene_dir: Path) -> list:
     from wamival.detect.models import load_default_models
     from wamival.detect.pipeline import detect_scene
@@ -50,7 +38,7 @@ def _assert_same(records: list, want: list) -> None:
 
 
 def test_plan_covers_every_frame_once_with_l_frames_of_overlap() -> None:
-    for n, chunks in ((12, 2), (17, 5), (3, 8), (1, 1)):
+    for n, chunks in ((14, 2), (17, 5), (3, 8), (1, 1)):
         plan = plan_chunks(n, chunks=chunks, overlap=5)
         reported = [f for c in plan for f in range(c.first, c.last + 1)]
         assert reported == list(range(1, n + 1))
