@@ -47,7 +47,8 @@ def test_a_frame_out_of_view_leaves_no_valid_pixel() -> None:
 
 def test_aligned_frames_are_zero_outside_their_footprint() -> None:
     frames = [np.full(SHAPE, 200, np.uint8) for _ in range(3)]
-    model = BackgroundModel(BackgroundConfig(n_frames=2, illumination_cell=0))
+    # min_frames = n_frames: the paper's rule (the border strips are test_background_candidates's)
+    model = BackgroundModel(BackgroundConfig(n_frames=2, illumination_cell=0, min_frames=2))
     model.update(frames[0], None)
     model.update(frames[1], _shift(6.0))
     result = model.update(frames[2], _shift(6.0))

@@ -16,8 +16,8 @@ from wamival.detect.pipeline import run_dr, run_lp
 from wamival.validate.adversary import Adversary, make_strategy, perturbation_norms
 
 
-def _attack(tiny_replay, target: int, kind: str):
-    """The first step (from the third) where ``target``'s associated detection came from ``kind``."""
+def _attacks(tiny_replay, target: int, kind: str):
+    """Each step (from the third) where ``target``'s associated detection came from ``kind``, in order."""
     cache, config = tiny_replay.cache, tiny_replay.config
     for i, st in enumerate(cache.track(target).steps):
         if i >= 2 and st.detection_key is not None and st.detection_key.startswith(kind):
@@ -25,7 +25,13 @@ def _attack(tiny_replay, target: int, kind: str):
             (attack,) = make_strategy("miss").choose(record, st, config=config)
             clean = record.dr_windows[attack.index] if attack.net == "dr" else record.lp_windows[attack.index]
             det = record.detections.detections[st.detection_index]
-            return attack, clean, det
+            yield attack, clean, det
+
+
+def _attack(tiny_replay, target: int, kind: str):
+    """The first step (from the third) where ``target``'s associated detection came from ``kind``."""
+    for found in _attacks(tiny_replay, target, kind):
+        return found
     raise AssertionError(f"target {target} has no {kind} detection to attack")
 
 
@@ -36,10 +42,16 @@ def test_quantised_window_is_within_the_budget(tiny_replay, target: int, kind: s
                                                epsilon: float, steps: int) -> None:
     """One gradient step of 2.5 epsilon puts the float candidate ON the budget's boundary (every element
     at +-epsilon, where the window's range allows), the worst case for rounding to grey levels."""
-    attack, clean, _ = _attack(tiny_replay, target, kind)
     adversary = Adversary(tiny_replay.models, tiny_replay.config, norm, epsilon, steps=steps)
-    window, reason = adversary.perturb(attack, clean)
-    assert window is not None, reason
+    # the first attackable step whose window one search within the budget breaks (a small budget may
+    # not break every window; the check is on the windows the attacker would write)
+    reasons = []
+    for attack, clean, _ in _attacks(tiny_replay, target, kind):
+        window, reason = adversary.perturb(attack, clean)
+        if window is not None:
+            break
+        reasons.append(reason)
+    assert window is not None, reasons
     assert window.dtype == np.uint8 and window.shape == clean.shape
     delta = window.astype(np.int64) - clean.astype(np.int64)
     if norm == "linf":
