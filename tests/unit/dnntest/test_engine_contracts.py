@@ -136,3 +136,30 @@ def test_lp_engine_parameters() -> None:
         LPEngine(time_limit=0)
     with pytest.raises(ValueError, match="exact_share must be in"):
         LPEngine(exact_share=1.5)
+
+
+def test_engine_defaults() -> None:
+    """50 gradient steps, seed 0, one L_0 element per round, and one step is a valid setting."""
+    wrapper = _linear([1.0, 1.0], -5.0)  # unreachable from [0, 1]^2
+    crit = NeuronCoverage(wrapper)
+    res = GradientEngine().search(wrapper, crit, crit.conditions()[0], np.full(2, 0.5, np.float32),
+                                  norm="linf", epsilon=0.1)
+    assert res.candidate is None and "no input found in 50 gradient steps within linf 0.1" in res.reason
+    assert GradientEngine(steps=1).steps == 1
+    # x0 + random starts in the ball meet sum(x) > 2.45 before any gradient step, so the candidate is
+    # the first random start that does: it depends on the seed, and the default seed is 0
+    near = _linear([1.0, 1.0, 1.0], -2.45)
+    crit3 = NeuronCoverage(near)
+    x0 = np.full(3, 0.8, np.float32)
+
+    def start(**kw):
+        return GradientEngine(steps=3, restarts=4, **kw).search(near, crit3, crit3.conditions()[0], x0,
+                                                                 norm="linf", epsilon=0.15)
+
+    a, b, c = start(), start(seed=0), start(seed=1)
+    assert a.reason == "ok" and np.array_equal(a.candidate, b.candidate)
+    assert not np.array_equal(a.candidate, c.candidate)
+    one = _linear([1.0] * 4, -0.5)
+    crit4 = NeuronCoverage(one)
+    res = L0Engine().search(one, crit4, crit4.conditions()[0], np.zeros(4, np.float32), norm="l0", epsilon=3.0)
+    assert res.reason == "ok" and res.distance == 1.0
