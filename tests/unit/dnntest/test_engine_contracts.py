@@ -161,5 +161,6 @@ def test_engine_defaults() -> None:
     assert not np.array_equal(a.candidate, c.candidate)
     one = _linear([1.0] * 4, -0.5)
     crit4 = NeuronCoverage(one)
-    res = L0Engine().search(one, crit4, crit4.conditions()[0], np.zeros(4, np.float32), norm="l0", epsilon=3.0)
+    res = L0Engine().search(one, crit4, crit4.conditions()[0], np.zeros(4, np.float32), norm="l0",
+                            epsilon=3.0)
     assert res.reason == "ok" and res.distance == 1.0
