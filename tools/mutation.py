@@ -68,6 +68,40 @@ MODULES: dict[str, tuple[list[str], list[str]]] = {
 }
 
 
+#: Mutations judged equivalent in this code base (they cannot change behaviour), with the reason. A
+#: surviving mutant whose changed line matches one is counted apart, not as a test gap.
+EQUIVALENT: tuple[tuple[str, str], ...] = (
+    (r"\.astype\(None\)", "NumPy's astype(None) is float64, what the line asked for"),
+    (r"einsum\(\"[A-Z,>-]+\"", "einsum subscripts are case-insensitive labels"),
+    (r'float\("INF"\)', "float() reads 'INF' as inf"),
+    (r"/ np\.sign\(", "dividing by a sign of +-1 is multiplying by it"),
+    (r"np\.sign\(h\[2, 2\] or 2\.0\)", "the sign of 2.0 is the sign of 1.0"),
+    (r"dtype=None\)|, \)$|, \)\)$", "a float array's default dtype, or a default argument spelled out"),
+    (r"strict=(True|None)\)|cur_from_older, \)\)", "zip of two sequences of equal length"),
+    (r"reshape\(-2", "NumPy takes any negative size as the unknown one"),
+    (r"1e6 - dist|1000001\.0 \+ dist", "the gate penalty only has to exceed every real distance"),
+    (r"interpolation=None|borderMode=None|borderValue=None|flags=None", "OpenCV's default for that argument"),
+)
+
+
+def equivalent_reason(changed_line: str) -> str | None:
+    """The reason a mutant's changed line is equivalent, or None (see :data:`EQUIVALENT`)."""
+    import re
+
+    for pattern, reason in EQUIVALENT:
+        if re.search(pattern, changed_line):
+            return reason
+    return None
+
+
+def _changed_line(work: Path, mutmut: list[str], env: dict[str, str], name: str) -> str:
+    diff = subprocess.run([*mutmut, "show", name], cwd=work, env=env, capture_output=True, text=True,
+                          check=False).stdout
+    plus = [ln for ln in diff.splitlines() if ln.startswith("+ ") or (ln.startswith("+") and not
+                                                                      ln.startswith("+++"))]
+    return plus[-1].strip() if plus else ""
+
+
 def _toml_list(items: list[str]) -> str:
     return "[" + ", ".join(json.dumps(i) for i in items) + "]"
 
@@ -110,12 +144,43 @@ def run_module(module: str, where: Path, children: int) -> dict[str, object]:
     stats = json.loads(stats_file.read_text())
     survivors = subprocess.run([*mutmut, "results"], cwd=work, env=env, capture_output=True, text=True,
                                check=False).stdout
+    return {"module": module, "files": MODULES[module][0], "tests": MODULES[module][1], "seconds":
+            round(seconds, 1), **score(work, stats, survivors, mutmut, env)}
+
+
+def score(work: Path, stats: dict[str, int], results: str, mutmut: list[str], env: dict[str, str]) -> dict:
+    """The raw score and the score over non-equivalent mutants, with each survivor's changed line."""
     killed = stats["killed"] + stats["timeout"] + stats["segfault"]
     judged = killed + stats["survived"] + stats["no_tests"] + stats["suspicious"]
-    return {"module": module, "files": MODULES[module][0], "tests": MODULES[module][1], **stats,
-            "score": killed / judged if judged else None, "seconds": round(seconds, 1),
-            "surviving": [line.strip().split(":")[0] for line in survivors.splitlines()
-                          if line.strip().endswith(("survived", "no tests"))]}
+    surviving = [line.strip().split(":")[0] for line in results.splitlines()
+                 if line.strip().endswith(("survived", "no tests"))]
+    lines = {name: _changed_line(work, mutmut, env, name) for name in surviving}
+    equivalent = {name: reason for name, line in lines.items() if (reason := equivalent_reason(line))}
+    rest = judged - len(equivalent)
+    return {**stats, "score": killed / judged if judged else None, "equivalent": len(equivalent),
+            "score_non_equivalent": killed / rest if rest else None,
+            "surviving": {name: {"line": lines[name], "equivalent": equivalent.get(name)}
+                          for name in surviving}}
+
+
+def _row(module: str, row: dict) -> str:
+    def pct(v: float | None) -> str:
+        return "n/a" if v is None else f"{100 * v:.1f}%"
+
+    return (f"{module:12s} {row['total']:7d} {row['killed'] + row['timeout']:6d} {row['survived']:8d} "
+            f"{row['no_tests']:8d} {pct(row['score']):>6s} {row['equivalent']:5d} "
+            f"{pct(row['score_non_equivalent']):>6s} {row.get('seconds', 0):6.0f}")
+
+
+def rescore(work: Path) -> dict:
+    """Score a kept scratch copy (after a run, or while one runs: the mutants tested so far)."""
+    mutmut = [sys.executable, "-m", "mutmut"]
+    env = {**os.environ, "WAMIVAL_PROGRESS": "0", "PYTHONPATH": ""}
+    subprocess.run([*mutmut, "export-cicd-stats"], cwd=work, env=env, capture_output=True, check=False)
+    stats = json.loads((work / "mutants" / "mutmut-cicd-stats.json").read_text())
+    results = subprocess.run([*mutmut, "results"], cwd=work, env=env, capture_output=True, text=True,
+                             check=False).stdout
+    return score(work, stats, results, mutmut, env)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -126,7 +191,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--children", type=int, default=1, help="parallel mutmut workers (default 1)")
     parser.add_argument("--keep", action="store_true", help="keep the scratch copies (printed)")
     parser.add_argument("--out", type=Path, default=ROOT / "out" / "mutation")
+    parser.add_argument("--rescore", type=Path, metavar="DIR",
+                        help="only score a kept scratch copy of one module (e.g. a run still going)")
     args = parser.parse_args(argv)
+    if args.rescore:
+        row = rescore(args.rescore)
+        print(_row(args.rescore.name, row))
+        for name, info in row["surviving"].items():
+            print(f"  {'equivalent' if info['equivalent'] else 'SURVIVED  '} {name}: {info['line'][:90]}")
+        return 0
     if args.list:
         for name, (files, tests) in MODULES.items():
             print(f"{name:12s} {' '.join(files)}\n{'':12s} judged by {' '.join(tests)}")
@@ -139,7 +212,7 @@ def main(argv: list[str] | None = None) -> int:
     summary_file = args.out / "summary.json"
     summary = json.loads(summary_file.read_text()) if summary_file.exists() else {}
     print(f"{'module':12s} {'mutants':>7s} {'killed':>6s} {'survived':>8s} {'no tests':>8s} {'score':>6s} "
-          f"{'s':>6s}")
+          f"{'equiv':>5s} {'non-eq':>6s} {'s':>6s}")
     try:
         for module in args.modules or list(MODULES):
             row = run_module(module, where, args.children)
@@ -147,9 +220,7 @@ def main(argv: list[str] | None = None) -> int:
             tmp = summary_file.with_suffix(".tmp")
             tmp.write_text(json.dumps(summary, indent=1))
             tmp.replace(summary_file)
-            score = "n/a" if row["score"] is None else f"{100 * row['score']:.1f}%"
-            print(f"{module:12s} {row['total']:7d} {row['killed'] + row['timeout']:6d} {row['survived']:8d} "
-                  f"{row['no_tests']:8d} {score:>6s} {row['seconds']:6.0f}", flush=True)
+            print(_row(module, row), flush=True)
     finally:
         if args.keep:
             print(f"scratch copies kept in {where}")
