@@ -80,7 +80,15 @@ EQUIVALENT: tuple[tuple[str, str], ...] = (
     (r"strict=(True|None)\)|cur_from_older, \)\)", "zip of two sequences of equal length"),
     (r"reshape\(-2", "NumPy takes any negative size as the unknown one"),
     (r"1e6 - dist|1000001\.0 \+ dist", "the gate penalty only has to exceed every real distance"),
-    (r"interpolation=None|borderMode=None|borderValue=None|flags=None", "OpenCV's default for that argument"),
+    (r"interpolation=None|borderMode=None|borderValue=None|flags=None|lineType=None",
+     "OpenCV's default for that argument"),
+    (r"fillConvexPoly\(mask, .*\), 1, shift=4\)|dst=aligned\[k\], borderMode|^\+\s+borderValue=0\)$|"
+     r"warpPerspective\(frame, hom, None, dst=|erode\(mask, None\)|np\.ones\(\(3, 3\), None\)",
+     "OpenCV's default for that argument (LINE_8, INTER_LINEAR, BORDER_CONSTANT, a 3x3 kernel, dst's size)"),
+    (r"np\.int32\), 2, lineType", "the footprint mask is read as bool: any non-zero fill is the same"),
+    (r"np\.clip\(-?offset, 0, (None|256)\)", "|offset| <= 255 grey levels already"),
+    (r"if n in \(5, 5\):|part\[\(n - 2\) // 2\]",
+     "n = 4 falls through to np.partition, and (n - 2) // 2 = (n - 1) // 2 for the even n of that line"),
 )
 
 
