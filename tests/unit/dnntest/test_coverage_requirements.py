@@ -166,3 +166,28 @@ def test_coverage_record_to_dict(tiny_mlp) -> None:
     }
     empty = crit.coverage(set()).to_dict()
     assert empty["overall"] == {"covered": 0, "total": 5, "ratio": 0.0}
+
+
+def test_feature_map_coverage_requirement_is_sound_on_the_tiny_cnn(tiny_cnn) -> None:
+    """Per feature map the requirement is a weighted sum of the neurons active at the reference (or its
+    largest one): mean(relu(u)) >= sum over them of u / HW, so meeting it meets the condition."""
+    wrapper = ModelWrapper(tiny_cnn, input_shape=(1, 6, 6))
+    crit = make_criterion("nc", wrapper, granularity="feature", threshold=0.05)
+    rng = torch.Generator().manual_seed(5)
+    x = torch.rand(300, 1, 6, 6, generator=rng)
+    acts = wrapper.activations(x)
+    met = 0
+    for x_ref in torch.rand(3, 1, 6, 6, generator=rng) * 0.3:
+        ref = wrapper.activations(x_ref[None])
+        for cond in crit.conditions():
+            (req,) = crit.requirements(cond, ref)
+            u = ref[cond.layer][0, cond.unit].reshape(-1).double().numpy()
+            if wrapper.layer(cond.layer).kind == "conv":
+                mask = u > 0 if (u > 0).any() else np.arange(u.size) == int(np.argmax(u))
+                np.testing.assert_allclose(req.weights, (mask / u.size)[None])
+            maps = acts[cond.layer][:, cond.unit].reshape(len(x), -1).double().numpy()
+            value = maps @ req.weights[0] if req.weights is not None else maps.mean(axis=1)
+            inside = value > req.low[0]
+            met += int(inside.sum())
+            assert np.all(crit.satisfied(cond, acts)[inside]), cond.id
+    assert met > 0
