@@ -15,6 +15,8 @@ from collections.abc import Sequence
 from wamival import __version__
 from wamival.config import Config
 
+__all__ = ["COMMAND_MODULES", "build_parser", "load_config", "main", "UsageError"]
+
 #: Modules that register subcommands, in the order their commands appear in ``--help``.
 COMMAND_MODULES: tuple[str, ...] = (
     "wamival.demo",

@@ -20,6 +20,27 @@ from typing import Any
 
 from wamival import vocab
 
+__all__ = [
+    "FRAME_RATE_HZ",
+    "RENAMED_KEYS",
+    "AdversaryConfig",
+    "BackgroundConfig",
+    "CandidatesConfig",
+    "CNNConfig",
+    "Config",
+    "DNNTestConfig",
+    "parse_value",
+    "RealismConfig",
+    "RefineConfig",
+    "RegistrationConfig",
+    "replace_section",
+    "SceneConfig",
+    "TrackConfig",
+    "TrainingConfig",
+    "ValidateConfig",
+    "WpafbConfig",
+]
+
 #: Frames per second of WPAFB 2009 (DESIGN.md section 1), the default of every scene.
 FRAME_RATE_HZ = 1.25
 

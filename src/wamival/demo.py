@@ -23,6 +23,8 @@ from typing import Any
 
 from wamival.config import Config
 
+__all__ = ["DEMO_START_FRAME", "campaign_toml", "register", "run"]
+
 #: Frame of every demo track's first step: after the L = 5 frames (``background.n_frames``) the background
 #: model warms up on.
 DEMO_START_FRAME = 6

@@ -12,6 +12,14 @@ import numpy as np
 
 from wamival.check import check_array
 
+__all__ = [
+    "apply_homography",
+    "check_homography",
+    "corner_error",
+    "homography_jacobian",
+    "normalise_homography",
+]
+
 #: Smallest |det| of the normalised 2x2 block accepted for a homography (a fold or collapse below it).
 _MIN_ABS_DET = 1e-8
 

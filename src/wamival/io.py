@@ -18,6 +18,18 @@ from typing import Any
 
 import numpy as np
 
+__all__ = [
+    "atomic_directory",
+    "atomic_path",
+    "canonical_json",
+    "config_hash",
+    "CSVRow",
+    "plain_values",
+    "read_csv_table",
+    "write_json_atomic",
+    "write_text_atomic",
+]
+
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:

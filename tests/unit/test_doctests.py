@@ -1,4 +1,4 @@
-"""The runnable examples (``>>>``) of the docstrings, run as doctests.
+"""The runnable examples (``>>>``) of the docstrings, run as doctests; every public module's ``__all__``.
 
 Every package's overview docstring must hold one; any other module of the package that has examples has
 them run too. Doctests run under the suite's own warning filters (warnings are errors).
@@ -59,3 +59,20 @@ def test_examples_run(name: str) -> None:
     result = runner.summarize(verbose=False)
     assert result.attempted > 0 or name not in PACKAGES, f"{name}: no examples ran"
     assert result.failed == 0, out.getvalue()
+
+
+def _public_modules() -> list[str]:
+    return [
+        info.name
+        for info in pkgutil.walk_packages(wamival.__path__, "wamival.")
+        if not info.ispkg and not info.name.rsplit(".", 1)[-1].startswith("_")
+    ]
+
+
+@pytest.mark.parametrize("name", _public_modules())
+def test_public_module_declares_its_names(name: str) -> None:
+    module = importlib.import_module(name)
+    names = getattr(module, "__all__", None)
+    assert names is not None, f"{name} has no __all__"
+    assert [n for n in names if not hasattr(module, n)] == [], f"{name}.__all__ names what it lacks"
+    assert len(set(names)) == len(names), f"{name}.__all__ repeats a name"

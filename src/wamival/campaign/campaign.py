@@ -37,6 +37,26 @@ from wamival.campaign.store import STORE_FILENAME, ResultsStore, open_store
 from wamival.config import Config
 from wamival.validate.records import RunKey, RunRecord
 
+__all__ = [
+    "CACHE_DIRNAME",
+    "cache_for",
+    "campaign_run_config",
+    "CampaignResult",
+    "CampaignTask",
+    "CampaignWorker",
+    "describe",
+    "load_campaign_models",
+    "load_worker",
+    "models_digest",
+    "prepare_campaign",
+    "PreparedCampaign",
+    "run_campaign",
+    "run_task",
+    "task_key",
+    "tracker_runs",
+    "WorkerSpec",
+]
+
 CACHE_DIRNAME = "cache"
 
 

@@ -51,6 +51,17 @@ from wamival.types import GroundTruth
 from wamival.validate.records import RunKey
 from wamival.vocab import engine_norms
 
+__all__ = [
+    "CAMPAIGN_KEYS",
+    "GRID_AXES",
+    "RENAMED_CAMPAIGN_KEYS",
+    "TRACKERS",
+    "CampaignConfig",
+    "eligible_targets",
+    "resolve_targets",
+    "validate_campaign",
+]
+
 #: The grid's axes: a campaign file's plural key -> the ``validate`` key whose values it lists. The
 #: first three span the runs; the thresholds are verdicts of every run.
 GRID_AXES: dict[str, str] = {

@@ -10,6 +10,8 @@ from typing import Any
 
 from wamival.config import Config
 
+__all__ = ["default_workers", "register", "run"]
+
 
 def register(subparsers: Any) -> None:
     """Add ``campaign`` to the ``wamival`` command."""

@@ -48,6 +48,18 @@ from typing import Any, Generic, TypeVar
 
 from wamival.progress import progress_bar
 
+__all__ = [
+    "EXECUTORS",
+    "call_task",
+    "Deliver",
+    "Executor",
+    "LocalExecutor",
+    "make_executor",
+    "RayExecutor",
+    "run_tasks",
+    "TaskOutcome",
+]
+
 T = TypeVar("T")
 R = TypeVar("R")
 S = TypeVar("S")

@@ -16,6 +16,8 @@ from wamival.campaign.executors import Executor, TaskOutcome, run_tasks
 from wamival.campaign.store import ResultsStore
 from wamival.validate.records import RunKey, RunRecord
 
+__all__ = ["run_into_store", "RunSummary"]
+
 T = TypeVar("T")
 
 

@@ -37,6 +37,16 @@ from wamival.io import canonical_json, config_hash, plain_values
 from wamival.validate.distance import TrackDistances
 from wamival.validate.records import RunKey, RunRecord
 
+__all__ = [
+    "ALL_COLUMNS",
+    "KEY_COLUMNS",
+    "SCHEMA_VERSION",
+    "STORE_FILENAME",
+    "load_store",
+    "open_store",
+    "ResultsStore",
+]
+
 #: 2: the key column ``epsilon`` renamed ``attack_budget``.
 SCHEMA_VERSION = 2
 #: The store's file name inside a campaign's output directory.

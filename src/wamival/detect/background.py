@@ -46,6 +46,16 @@ from wamival.check import check_image
 from wamival.config import BackgroundConfig
 from wamival.geometry import check_homography, normalise_homography
 
+__all__ = [
+    "BORDER_TILE",
+    "BackgroundModel",
+    "BackgroundResult",
+    "border_median",
+    "footprint_mask",
+    "match_illumination",
+    "median_uint8",
+]
+
 
 @dataclass(frozen=True, eq=False)
 class BackgroundResult:

@@ -31,6 +31,15 @@ import numpy as np
 from wamival.config import Config
 from wamival.types import FrameRecord
 
+__all__ = [
+    "Chunk",
+    "ChunkSpec",
+    "detect_chunk",
+    "detect_scene_chunked",
+    "load_chunk_context",
+    "plan_chunks",
+]
+
 
 @dataclass(frozen=True)
 class Chunk:

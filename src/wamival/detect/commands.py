@@ -13,6 +13,16 @@ from typing import Any
 
 from wamival.config import Config
 
+__all__ = [
+    "evaluate_files",
+    "read_stages",
+    "register",
+    "run_detect",
+    "run_evaluate",
+    "run_train",
+    "write_stages",
+]
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("train", help="train N_dr and N_lp from scene directories with ground truth",

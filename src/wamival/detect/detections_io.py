@@ -34,6 +34,15 @@ from wamival.io import atomic_path, read_csv_table
 from wamival.scene.homographies import Homographies, read_homographies_csv, write_homographies_csv
 from wamival.types import Detection, FrameDetections
 
+__all__ = [
+    "COLUMNS",
+    "FRAME_COLUMNS",
+    "frames_path",
+    "homographies_path",
+    "read_detections_csv",
+    "write_detections_csv",
+]
+
 COLUMNS = ("frame", "x", "y", "source", "score", "candidate", "window", "peak")
 FRAME_COLUMNS = ("frame", "n_detections", "flags")
 

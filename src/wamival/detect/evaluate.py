@@ -23,6 +23,17 @@ from scipy.optimize import linear_sum_assignment
 from wamival.check import check_array
 from wamival.types import FrameDetections, GroundTruth
 
+__all__ = [
+    "count_frame",
+    "Counts",
+    "evaluate_detections",
+    "evaluate_points",
+    "match_points",
+    "observable",
+    "observable_points",
+    "observable_truths",
+]
+
 
 @dataclass(frozen=True)
 class Counts:

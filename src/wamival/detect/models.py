@@ -39,6 +39,24 @@ from wamival.detect.cnn import DetectionRefinementNet, LocationPredictionNet
 from wamival.io import atomic_path, write_json_atomic
 from wamival.plugins import is_function_spec, load_function
 
+__all__ = [
+    "ARCHITECTURE_KEYS",
+    "CARD_FILE",
+    "DR_FILE",
+    "LP_FILE",
+    "architecture",
+    "build_user_pair",
+    "check_contract",
+    "check_models_match",
+    "default_models_dir",
+    "DetectorModels",
+    "load_default_models",
+    "load_models",
+    "load_user_models",
+    "resolve_models",
+    "save_models",
+]
+
 DR_FILE = "dr.safetensors"
 LP_FILE = "lp.safetensors"
 CARD_FILE = "model_card.json"

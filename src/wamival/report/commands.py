@@ -9,6 +9,8 @@ from typing import Any
 
 from wamival.config import Config
 
+__all__ = ["frame_source", "register", "run"]
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(

@@ -34,6 +34,8 @@ from wamival.validate.analysis import Analysis, Setting, analyse, distance_unit
 from wamival.validate.records import RunRecord
 from wamival.vocab import DISTANCES
 
+__all__ = ["FrameSource", "write_report"]
+
 #: A frame image (H, W) uint8 in whose pixels a target's tracks are drawn, or None when unavailable.
 FrameSource = Callable[[int], np.ndarray | None]
 

@@ -8,6 +8,8 @@ from typing import Any
 
 from wamival.config import Config
 
+__all__ = ["format_summary", "register", "run", "scene_config"]
+
 
 def register(subparsers: Any) -> None:
     """Add ``simulate`` to the ``wamival`` command."""

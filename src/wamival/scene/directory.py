@@ -33,6 +33,8 @@ from wamival.scene.groundtruth import read_ground_truth_csv, write_ground_truth_
 from wamival.scene.homographies import Homographies, read_homographies_csv, write_homographies_csv
 from wamival.types import Frame, GroundTruth
 
+__all__ = ["FRAME_PATTERN", "DirectoryScene", "frame_path", "open_scene", "write_scene"]
+
 FRAME_PATTERN = "frame{:06d}.png"
 _FRAME_RE = re.compile(r"^frame(\d{6})\.png$")
 

@@ -16,6 +16,8 @@ import numpy as np
 from wamival.io import atomic_path, read_csv_table
 from wamival.types import GroundTruth
 
+__all__ = ["COLUMNS", "read_ground_truth_csv", "write_ground_truth_csv"]
+
 COLUMNS = ("frame", "id", "x", "y", "vx", "vy", "moving", "length", "width")
 
 

@@ -18,6 +18,15 @@ import numpy as np
 from wamival.geometry import check_homography
 from wamival.io import atomic_path, read_csv_table
 
+__all__ = [
+    "COLUMNS",
+    "Homographies",
+    "read_homographies",
+    "read_homographies_csv",
+    "read_homographies_mat",
+    "write_homographies_csv",
+]
+
 COLUMNS = ("from_frame", "to_frame", "h11", "h12", "h13", "h21", "h22", "h23", "h31", "h32", "h33")
 
 

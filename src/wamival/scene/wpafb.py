@@ -55,6 +55,20 @@ from wamival.scene.base import Scene
 from wamival.scene.homographies import Homographies, read_homographies
 from wamival.types import Frame, GroundTruth
 
+__all__ = [
+    "DEFAULT_MOVING_THRESHOLD_PX",
+    "DEFAULT_TRUTH_OFFSET",
+    "TRUTH_COLUMNS",
+    "WPAFB_FRAME_RATE_HZ",
+    "find_frames",
+    "open_wpafb",
+    "read_frame_image",
+    "read_frame_size",
+    "read_wpafb_truth",
+    "WpafbScene",
+    "write_wpafb_truth_csv",
+]
+
 #: Converted frame 1 is ground-truth frame 100 of the AFRL truth files (the ``[wpafb]`` default).
 DEFAULT_TRUTH_OFFSET = WpafbConfig.truth_offset
 #: The published "moving" rule, 0.8 m per frame, at 0.5 m per pixel (the ``[wpafb]`` default).

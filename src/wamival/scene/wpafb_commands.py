@@ -7,6 +7,8 @@ from typing import Any
 
 from wamival.config import Config
 
+__all__ = ["register", "run", "summary_lines"]
+
 
 def register(subparsers: Any) -> None:
     """Add ``wpafb`` to the ``wamival`` command."""

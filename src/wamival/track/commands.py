@@ -12,6 +12,8 @@ import numpy as np
 
 from wamival.config import Config
 
+__all__ = ["parse_point", "read_detection_stream", "register", "run", "run_evaluate"]
+
 
 def register(subparsers: Any) -> None:
     parser = subparsers.add_parser(

@@ -20,6 +20,8 @@ import numpy as np
 from wamival.io import atomic_path, read_csv_table
 from wamival.track.multi import MultiTrackResult
 
+__all__ = ["COLUMNS", "REQUIRED", "confirmed_rows", "read_tracks_csv", "TrackRows", "write_tracks_csv"]
+
 COLUMNS = (
     "frame", "track_id", "x", "y", "vx", "vy", "confirmed", "detection_key", "detection_index", "distance",
     "coasted", "deleted",
