@@ -9,8 +9,8 @@ Data layout (chosen for speed, measured in ``bench/detect_throughput.py``):
   pre-warped into the previous frame's coordinates would cost the same L warps per frame and blur each
   frame a little more at every step; warping from raw pixels is exact up to one interpolation.
 - The median is taken on uint8 with a min/max selection network (L = 3, 4, 5; ``np.partition`` for
-  other L), not as a float median over a stacked copy: on a 2-core CPU this is about 20-40x faster
-  than ``np.median`` of the float stack (see the benchmark). For even L the median is the mean of the
+  other L), not as a float median over a stacked copy: many times faster than ``np.median`` of the
+  float stack (BENCHMARKS.md, "Detector", measures both). For even L the median is the mean of the
   two middle values rounded down, as uint8.
 - The L aligned frames are returned so that the CNN windows (current + N previous aligned frames,
   N <= L) reuse the same warps.

@@ -16,8 +16,8 @@ generator and the adversary (which need gradients and batch-norm layers).
 The choice is by measurement (``bench/detect_throughput.py --backends``, BENCHMARKS.md "CNN
 inference"): eager PyTorch with these changes against TorchScript freezing and ``torch.compile``.
 ``torch.compile`` was not kept: it compiles for each new batch size (the number of candidates changes
-every frame) at 10-15 s a network here, needs a C++ compiler at run time, and every worker process
-would pay that again.
+every frame; BENCHMARKS.md "CNN inference" has the compile times), needs a C++ compiler at run time,
+and every worker process would pay that again.
 
 >>> import numpy as np
 >>> from wamival.detect.cnn import DetectionRefinementNet, LocationPredictionNet
