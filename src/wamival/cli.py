@@ -9,8 +9,11 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
+import re
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from wamival import __version__
 from wamival.config import Config
@@ -34,8 +37,17 @@ class UsageError(Exception):
     """Raised by a command for bad input; printed as one line, exit status 2."""
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors (a bad or missing option) are one line: a :class:`UsageError`
+    naming the option, e.g. ``--radius must be a finite number > 0, got 'nan'``."""
+
+    def error(self, message: str) -> NoReturn:
+        message = re.sub(r"^argument ([^:]+): ", r"\1 ", message)
+        raise UsageError(f"{self.prog}: error: {message} (see {self.prog} --help)")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="wamival",
         description="WAMI vehicle tracking and its reliability validation.",
     )
@@ -45,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--set", dest="overrides", metavar="SECTION.KEY=VALUE", action="append", default=[],
         help="override one configuration value (repeatable), e.g. --set track.sigma_q=4",
     )
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(sub)
     return parser
@@ -59,7 +71,11 @@ def load_config(args: argparse.Namespace) -> Config:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except UsageError as exc:
+        print(exc, file=sys.stderr)
+        return 2
     prog = f"wamival {args.command}" if args.command else "wamival"
     try:
         # The configuration is checked even without a command, so a bad --config/--set is reported.
@@ -68,14 +84,47 @@ def main(argv: Sequence[str] | None = None) -> int:
             parser.print_help()
             return 2
         return int(args.func(args, config) or 0)
-    except (UsageError, ValueError, FileExistsError, FileNotFoundError, NotADirectoryError,
-            IsADirectoryError, PermissionError) as exc:
+    except (UsageError, ValueError) as exc:
         message = " ".join(str(exc).splitlines())
         print(f"{prog}: error: {message}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # disk full, read-only, no permission, a missing or existing path
+        print(f"{prog}: error: {os_error_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"{prog}: interrupted; completed outputs are kept", file=sys.stderr)
         return 130
+    except Exception as exc:  # a bug: one line for the user, the traceback in a file for the report
+        where = write_traceback(exc)
+        print(f"{prog}: internal error: {type(exc).__name__}: {' '.join(str(exc).splitlines())} "
+              f"(traceback in {where}; please report it)", file=sys.stderr)
+        return 3
+
+
+def os_error_line(exc: OSError) -> str:
+    """One line for an ``OSError``: the package's own message, or the system's reason and the path."""
+    if exc.filename is None:
+        return " ".join(str(exc).splitlines()) or type(exc).__name__
+    reason = exc.strerror or type(exc).__name__
+    paths = f"{exc.filename}" + (f" -> {exc.filename2}" if exc.filename2 is not None else "")
+    return f"{paths}: {reason}"
+
+
+def write_traceback(exc: BaseException) -> str:
+    """Write the traceback of ``exc`` to a new file in the temporary directory; return its path."""
+    import tempfile
+    import time
+    import traceback
+
+    text = "".join(traceback.format_exception(exc))
+    try:
+        fd, path = tempfile.mkstemp(prefix=f"wamival-traceback-{time.strftime('%Y%m%dT%H%M%S')}-",
+                                    suffix=".txt")
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(f"wamival {__version__}\n{' '.join(sys.argv)}\n\n{text}")
+    except OSError:
+        return "(could not be written; the temporary directory is not writable)"
+    return path
 
 
 if __name__ == "__main__":

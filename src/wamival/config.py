@@ -11,6 +11,7 @@ of the paper and the continuous white-noise-acceleration model agree.
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 import types
 import typing
@@ -19,6 +20,8 @@ from pathlib import Path
 from typing import Any
 
 from wamival import vocab
+from wamival.errors import InputError
+from wamival.options import cpu_count
 
 __all__ = [
     "FRAME_RATE_HZ",
@@ -70,6 +73,7 @@ class SceneConfig:
                  "must be small, default or wpafb")
         _require(self.frames >= 1, "scene.frames", "must be >= 1")
         _require(self.frame_rate_hz > 0, "scene.frame_rate_hz", "must be > 0")
+        _require(self.seed >= 0, "scene.seed", "must be >= 0")
         _require(self.camera in ("synthetic", "wpafb"), "scene.camera", "must be synthetic or wpafb")
 
 
@@ -175,7 +179,8 @@ class CNNConfig:
         _require(self.precision in ("fp32", "bf16"), "cnn.precision", "must be fp32 or bf16")
         _require(self.device in ("auto", "cpu", "cuda"), "cnn.device", "must be auto, cpu or cuda")
         _require(self.batch_size >= 1, "cnn.batch_size", "must be >= 1")
-        _require(self.threads >= 0, "cnn.threads", "must be >= 0 (0: PyTorch's default)")
+        _require(0 <= self.threads <= cpu_count(), "cnn.threads",
+                 f"must be in 0..{cpu_count()} (this machine's CPUs; 0: PyTorch's default)")
         _require(self.n_previous >= 0, "cnn.n_previous", "(N) must be >= 0")
         _require(self.dr_window % 2 == 1, "cnn.dr_window", "must be odd")
         _require(self.lp_window % 2 == 1, "cnn.lp_window", "must be odd")
@@ -271,6 +276,7 @@ class DNNTestConfig:
         _require_one_of(self.norm, vocab.NORMS, "dnntest.norm")
         _require(self.epsilon > 0, "dnntest.epsilon", "must be > 0")
         _require(self.budget >= 1, "dnntest.budget", "must be >= 1")
+        _require(self.seed >= 0, "dnntest.seed", "must be >= 0")
         _require(len(self.input_range) == 2 and self.input_range[0] < self.input_range[1],
                  "dnntest.input_range", "must be LO,HI with LO < HI")
 
@@ -518,15 +524,15 @@ class Config:
         try:
             data = tomllib.loads(path.read_text(encoding="utf-8"))
         except FileNotFoundError:
-            raise ValueError(f"config file {path} does not exist") from None
+            raise InputError(f"config file {path} does not exist") from None
         except (OSError, UnicodeDecodeError) as exc:  # a directory, no permission, not UTF-8 text
-            raise ValueError(f"config file {path} cannot be read ({exc}); give a UTF-8 TOML file") from None
+            raise InputError(f"config file {path} cannot be read ({exc}); give a UTF-8 TOML file") from None
         except tomllib.TOMLDecodeError as exc:
-            raise ValueError(f"config file {path} is not valid TOML: {exc}") from None
+            raise InputError(f"config file {path} is not valid TOML: {exc}") from None
         try:
             return cls.from_dict(data)
         except ValueError as exc:
-            raise ValueError(f"{path}: {exc}") from None
+            raise InputError(f"{path}: {exc}") from None
 
     def to_dict(self) -> dict[str, Any]:
         """A nested dict of plain values (tuples as lists), suitable for JSON or TOML."""
@@ -630,7 +636,13 @@ def _coerce(hint: Any, value: Any, key: str) -> Any:
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ValueError(f"config: {key} must be a number, got {value!r}")
-        return float(value)
+        try:
+            number = float(value)
+        except OverflowError:  # an integer beyond float range
+            number = math.inf
+        if not math.isfinite(number):
+            raise ValueError(f"config: {key} must be a finite number, got {value!r}")
+        return number
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ValueError(f"config: {key} must be an integer, got {value!r}")

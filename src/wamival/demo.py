@@ -22,6 +22,8 @@ from pathlib import Path
 from typing import Any
 
 from wamival.config import Config
+from wamival.options import integer
+from wamival.options import workers as workers_option
 
 __all__ = ["DEMO_START_FRAME", "campaign_toml", "register", "run"]
 
@@ -40,12 +42,34 @@ def register(subparsers: Any) -> None:
     )
     parser.add_argument("--out", metavar="DIR", default="out/demo",
                         help="output directory (default: out/demo)")
-    parser.add_argument("--targets", type=int, default=3, help="number of targets (default: 3)")
-    parser.add_argument("--workers", type=int, default=None,
+    parser.add_argument("--targets", type=integer(low=1), default=3, help="number of targets (default: 3)")
+    parser.add_argument("--workers", type=workers_option, default=None,
                         help="worker processes (default: the CPU count, at most 8)")
     parser.add_argument("--fresh", action="store_true",
                         help="discard an earlier demo's campaign results and cache (the scene is kept)")
     parser.set_defaults(func=run)
+
+
+#: What a demo writes into its scene and campaign directories; it replaces nothing else.
+SCENE_NAMES = frozenset({"frames", "ground_truth.csv", "homographies.csv", "scene.json",
+                         "contact_sheet.png"})
+CAMPAIGN_NAMES = frozenset({"results.sqlite", "results.sqlite-wal", "results.sqlite-shm",
+                            "results.sqlite.lock", "cache", "report"})
+
+
+def _check_own(directory: Path, names: frozenset[str], what: str) -> None:
+    """Refuse to replace ``directory`` when it holds anything a demo does not write (hidden markers and
+    a killed run's ``.part`` leftovers aside)."""
+    if not directory.exists():
+        return
+    if not directory.is_dir():
+        raise FileExistsError(f"{directory} exists and is not {what}; move it away or choose another "
+                              "--out")
+    foreign = sorted(p.name for p in directory.iterdir()
+                     if p.name not in names and not p.name.startswith("."))
+    if foreign:
+        raise FileExistsError(f"{directory} holds {', '.join(foreign[:3])}, which the demo did not write; "
+                              "move them away or choose another --out")
 
 
 def _same_scene(scene_dir: Path, config: Config) -> bool:
@@ -103,14 +127,13 @@ def run(args: argparse.Namespace, config: Config) -> int:
     from wamival.scene.synthetic import SyntheticScene
     from wamival.validate.analysis import analyse
 
-    if args.targets < 1:
-        raise ValueError(f"--targets must be >= 1, got {args.targets}")
     workers = default_workers() if args.workers is None else args.workers
-    if workers < 1:
-        raise ValueError(f"--workers must be >= 1, got {workers}")
     out = Path(args.out)
     scene_dir = out / "scene"
     campaign_dir = out / "campaign"
+    # the demo replaces only what a demo writes: a scene directory, a campaign directory
+    _check_own(scene_dir, SCENE_NAMES, "a scene directory")
+    _check_own(campaign_dir, CAMPAIGN_NAMES, "a campaign directory")
     if scene_dir.exists() and not (scene_dir / "scene.json").is_file():
         raise FileExistsError(
             f"{scene_dir} exists and is not a scene directory; move it away or choose another --out"
@@ -146,8 +169,8 @@ def run(args: argparse.Namespace, config: Config) -> int:
     s = result.summary
     print(f"demo: {s.done} runs done ({s.failed} failed), {s.skipped} reused; clean run "
           f"{result.cache_s:.0f} s, runs {result.runs_s:.0f} s")
-    namespace = argparse.Namespace(dir=str(campaign_dir), out=None, confidence=None, interval=None,
-                                   q2_tolerance=None)
+    namespace = argparse.Namespace(dir=str(campaign_dir), out=None, force=True, confidence=None,
+                                   interval=None, q2_tolerance=None)
     report_commands.run(namespace, config)
     with load_store(campaign_dir / STORE_FILENAME) as store:
         analysis = analyse(store.records(), confidence=config.validate.confidence,

@@ -31,9 +31,10 @@ def check_homography(value: object, name: str = "homography") -> np.ndarray:
     non-singular.
     """
     h = check_array(value, name, shape=(3, 3), finite=True).astype(np.float64)
-    det = np.linalg.det(h)
     scale = np.abs(h).max()
-    if scale == 0 or abs(det) <= _MIN_ABS_DET * scale**3:
+    # the determinant of h / scale (= det(h) / scale^3): no overflow for matrices of huge entries
+    det = np.linalg.det(h / scale) if scale > 0 else 0.0
+    if scale == 0 or abs(det) <= _MIN_ABS_DET:
         raise ValueError(
             f"{name} is singular (det = {det:.3g}); a frame-to-frame homography must be invertible"
         )

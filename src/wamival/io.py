@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from wamival.errors import InputError, reading
+
 __all__ = [
     "atomic_directory",
     "atomic_path",
@@ -94,6 +96,9 @@ def atomic_directory(path: str | os.PathLike[str], *, overwrite: bool = False) -
         raise FileExistsError(
             f"output directory {path} already exists; choose another path or pass --force to replace it"
         )
+    if (path.exists() or path.is_symlink()) and (path.is_symlink() or not path.is_dir()):
+        raise FileExistsError(f"output {path} exists and is not a directory; a directory output never "
+                              "replaces a file or a link: move it away or choose another path")
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent))
     try:
@@ -184,18 +189,23 @@ def read_csv_table(
     Raises
     ------
     FileNotFoundError
-        When ``path`` is not a file, naming ``what`` and ``fix``.
-    ValueError
-        When the header lacks a column, naming the file and the missing columns.
+        When ``path`` does not exist, naming ``what`` and ``fix``.
+    InputError
+        When it is a directory, when the header lacks a column (naming the file and the missing
+        columns), or when its bytes are not UTF-8 text.
     """
     path = Path(path)
     if not path.is_file():
+        if path.exists():
+            raise InputError(f"{path} is {'a directory' if path.is_dir() else 'not a regular file'}; give "
+                             f"a {what}")
         raise FileNotFoundError(f"{what} {path} does not exist" + (f"; {fix}" if fix else ""))
-    with path.open(newline="", encoding="utf-8") as fh:
+    # reading(): bytes that are not UTF-8, csv errors, met while the caller iterates, name the file
+    with reading(path, f"a {what}"), path.open(newline="", encoding="utf-8") as fh:
         reader = csv.DictReader(fh)
         missing = [c for c in columns if c not in (reader.fieldnames or [])]
         if missing:
-            raise ValueError(
+            raise InputError(
                 f"{path}: missing column(s) {', '.join(missing)}; "
                 + (expected or f"expected {','.join(columns)}")
             )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sqlite3
+import time
 from pathlib import Path
 
 import pytest
@@ -31,7 +32,8 @@ def _records(out: Path):
 
 
 @pytest.mark.slow
-def test_campaign_report_and_resume(scene_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+def test_campaign_report_and_resume(scene_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture,
+                                    monkeypatch: pytest.MonkeyPatch) -> None:
     cfg = _toml(tmp_path / "c.toml", scene_dir)
     out = tmp_path / "out"
     assert main(["campaign", str(cfg), "--out", str(out), "--workers", "1"]) == 0
@@ -63,6 +65,32 @@ def test_campaign_report_and_resume(scene_dir: Path, tmp_path: Path, capsys: pyt
     html = index.read_text(encoding="utf-8")
     assert index.is_file() and "Q1" in html and "Q2" in html
 
+    # failed runs fail the command (exit 2, with a summary) until they are rerun
+    import wamival.campaign.campaign as campaign_module
+
+    db = sqlite3.connect(out / "results.sqlite")
+    with db:
+        db.execute("DELETE FROM runs WHERE k = 2")
+    db.close()
+    real_run_task = campaign_module.run_task
+
+    def failing(worker, task):
+        if task.key.k == 2:
+            raise RuntimeError("planted failure")
+        return real_run_task(worker, task)
+
+    monkeypatch.setattr(campaign_module, "run_task", failing)
+    resume = ["campaign", str(cfg), "--out", str(out), "--workers", "1", "--resume"]
+    assert main(resume) == 2
+    err = capsys.readouterr().err
+    assert "2 runs in the store failed" in err and "2 x RuntimeError: planted failure" in err
+    monkeypatch.setattr(campaign_module, "run_task", real_run_task)
+    assert main(resume) == 2  # still failed in the store: a plain resume does not hide them
+    assert "2 runs in the store failed" in capsys.readouterr().err
+    assert main([*resume, "--retry-failed"]) == 0
+    assert "2 runs done (0 failed), 2 already in the store" in capsys.readouterr().out
+    assert all(a.same_results(b) for a, b in zip(_records(out), records, strict=True))
+
 
 def _fails(argv: list[str], capsys: pytest.CaptureFixture, *needles: str) -> None:
     assert main(argv) == 2
@@ -77,12 +105,30 @@ def _fails(argv: list[str], capsys: pytest.CaptureFixture, *needles: str) -> Non
     ("epsilons = [0.1]\n", "epsilons was renamed attack_budgets"),
     ("criterion = \"kmnc\"\n", "criterion"),
     ("engine = \"lp\"\nnorms = [\"l2\"]\n", "does not search under l2"),
+    ("attack_budgets = [nan]\n", "attack_budgets must be a finite number"),
+    ("attack_budgets = [0.1, inf]\n", "attack_budgets must be a finite number"),
+    ("same_location_px = nan\n", "same_location_px must be a finite number"),
+    ("seed = -1\n", "seed (of the target sampling) must be >= 0"),
 ])
 def test_bad_campaign_files_fail_before_any_work(scene_dir: Path, tmp_path: Path, capsys, extra,
                                                  needle) -> None:
     out = tmp_path / "out"
     _fails(["campaign", str(_toml(tmp_path / "c.toml", scene_dir, extra)), "--out", str(out)], capsys, needle)
     assert not out.exists()
+
+
+def test_a_ray_address_where_nothing_answers_fails_before_any_work(scene_dir: Path, tmp_path: Path,
+                                                                   capsys) -> None:
+    import socket
+
+    with socket.socket() as probe:  # a local port that was free a moment ago: nothing listens there
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    out = tmp_path / "out"
+    start = time.monotonic()
+    _fails(["campaign", str(_toml(tmp_path / "c.toml", scene_dir)), "--out", str(out), "--executor", "ray",
+            "--ray-address", f"127.0.0.1:{port}"], capsys, f"--ray-address 127.0.0.1:{port}: nothing answers")
+    assert time.monotonic() - start < 10 and not out.exists()
 
 
 def test_grid_outside_the_track_and_missing_directories(scene_dir: Path, tmp_path: Path, capsys) -> None:

@@ -111,12 +111,12 @@ def test_overwrite_replaces_only_after_success(tmp_path: Path) -> None:
     assert [p.name for p in tmp_path.iterdir()] == ["out"]
 
 
-def test_overwrite_replaces_a_file_of_that_name(tmp_path: Path) -> None:
+def test_overwrite_never_turns_a_file_into_a_directory(tmp_path: Path) -> None:
     target = tmp_path / "out"
     target.write_text("a file in the way")
-    with atomic_directory(target, overwrite=True) as tmp:
-        (tmp / "new.txt").write_text("new")
-    assert target.is_dir() and [p.name for p in tmp_path.iterdir()] == ["out"]
+    with pytest.raises(FileExistsError, match="is not a directory"), atomic_directory(target, overwrite=True):
+        pass
+    assert target.read_text() == "a file in the way" and [p.name for p in tmp_path.iterdir()] == ["out"]
 
 
 def test_csv_table_rows_with_their_file_lines(tmp_path: Path) -> None:

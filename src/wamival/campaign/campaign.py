@@ -236,11 +236,68 @@ def prepare_campaign(campaign: CampaignConfig, *, config: Config, out: str | Pat
     inference_nets(models, precision=run_config.cnn.precision, device=run_config.cnn.device)
     points = {t: truths[first].position_of(t) for t in targets}
     store_config = {"campaign": dataclasses.asdict(campaign), "config": run_config.to_dict(),
-                    "models_sha256": models_digest(models)}
+                    "models_sha256": models_digest(models), "inputs": scene_digests(campaign.scene)}
     store = open_store(out / STORE_FILENAME, store_config, resume=resume,
                        fixed={"cnn.precision": run_config.cnn.precision})
+    # only the lock holder writes here, so a .part is a killed run's leftover (the shared cache's too)
+    for directory in {out, *(() if cache_dir is None else (Path(cache_dir).parent,))}:
+        remove_stale_parts(directory)
     return PreparedCampaign(campaign, run_config, out, scene, targets, points, models, store,
                             None if cache_dir is None else Path(cache_dir))
+
+
+#: Suffixes of a scene directory's image files, recorded by name and size (not content: frames are
+#: large, and a regenerated scene changes its other files anyway).
+_IMAGE_SUFFIXES = (".png", ".tif", ".tiff", ".ntf", ".nitf", ".jpg", ".jpeg")
+
+
+def scene_digests(scene_dir: str | Path) -> dict[str, str]:
+    """What a campaign's results depend on in its scene directory, for the store to compare on resume.
+
+    ``{"files/<name>": sha256}`` of every file directly in the directory that is not an image
+    (``scene.json``, ``ground_truth.csv``, ``homographies.csv``, a WPAFB truth CSV or MAT file), and
+    ``"frames"``: the SHA-256 of the list of image files (in the directory and in ``frames/``) with
+    their sizes. A regenerated scene (another seed) changes them, so ``--resume`` refuses it, naming
+    the file.
+    """
+    import hashlib
+
+    root = Path(scene_dir)
+    digests: dict[str, str] = {}
+    listing = hashlib.sha256()
+    for folder in (root, root / "frames"):
+        if not folder.is_dir():
+            continue
+        for path in sorted(folder.iterdir()):
+            if not path.is_file():
+                continue
+            name = str(path.relative_to(root))
+            if path.suffix.lower() in _IMAGE_SUFFIXES:
+                listing.update(f"{name}\t{path.stat().st_size}\n".encode())
+            elif path.parent == root and not path.name.startswith("."):
+                digest = hashlib.sha256()
+                with path.open("rb") as fh:
+                    for block in iter(lambda fh=fh: fh.read(1 << 20), b""):
+                        digest.update(block)
+                digests[f"files/{path.name}"] = digest.hexdigest()
+    digests["frames (names and sizes)"] = listing.hexdigest()
+    return digests
+
+
+def remove_stale_parts(directory: Path) -> list[Path]:
+    """Remove what killed runs left in ``directory``: temporary ``.*.part`` files and directories of
+    the atomic writes (:mod:`wamival.io`) and ``.*.old`` copies. Returns what was removed."""
+    import shutil
+
+    removed = []
+    for path in sorted(directory.glob(".*")):
+        if path.name.endswith((".part", ".old")):
+            if path.is_dir() and not path.is_symlink():
+                shutil.rmtree(path, ignore_errors=True)
+            else:
+                path.unlink(missing_ok=True)
+            removed.append(path)
+    return removed
 
 
 def cache_for(prepared: PreparedCampaign, *, show_progress: bool | None = None):  # -> ReplayCache
@@ -304,6 +361,13 @@ def run_campaign(
         return CampaignResult(summary, len(tasks), prepared.store.path, t1 - t0, time.perf_counter() - t1)
     finally:
         prepared.store.close()
+
+
+def pending_runs(prepared: PreparedCampaign, *, retry_failed: bool = False) -> int:
+    """How many runs of the grid the store does not hold yet (or holds as failures, with
+    ``retry_failed``): the work of this pass."""
+    done = prepared.store.done_keys(include_failed=not retry_failed)
+    return sum(1 for key in prepared.campaign.run_keys(prepared.targets) if key not in done)
 
 
 def describe(prepared: PreparedCampaign) -> str:

@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 
 from wamival.config import RENAMED_KEYS, ValidateConfig, parse_value, replace_section
+from wamival.errors import InputError, reading, require_file
 from wamival.types import GroundTruth
 from wamival.validate.records import RunKey
 from wamival.vocab import engine_norms
@@ -139,6 +140,7 @@ class CampaignConfig:
         _require(_distinct(self.targets), "targets", "lists a vehicle id twice")
         _require(self.start_frame is None or self.start_frame >= 1, "start_frame",
                  "must be >= 1 (frames are 1-based)")
+        _require(self.seed >= 0, "seed", f"(of the target sampling) must be >= 0, got {self.seed}")
         v = self.validate
         for name in ("starts", "lengths"):
             values = getattr(v, name)
@@ -233,16 +235,19 @@ class CampaignConfig:
     def from_toml(cls, path: str | Path, *, defaults: ValidateConfig | None = None) -> CampaignConfig:
         """Read a campaign file; errors name the file."""
         path = Path(path)
+        if not path.exists():
+            raise FileNotFoundError(f"campaign file {path} does not exist")
+        what = "a campaign TOML file (UTF-8)"
+        require_file(path, what)
         try:
-            data = tomllib.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise FileNotFoundError(f"campaign file {path} does not exist") from None
+            with reading(path, what):
+                data = tomllib.loads(path.read_text(encoding="utf-8"))
         except tomllib.TOMLDecodeError as exc:
-            raise ValueError(f"campaign file {path} is not valid TOML: {exc}") from None
+            raise InputError(f"campaign file {path} is not valid TOML: {exc}") from None
         try:
             return cls.from_dict(data, defaults=defaults, base_dir=path.parent)
         except ValueError as exc:
-            raise ValueError(f"{path}: {exc}") from None
+            raise InputError(f"{path}: {exc}") from None
 
     @property
     def first_frame(self) -> int:

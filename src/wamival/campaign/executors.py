@@ -30,6 +30,16 @@ instead of once per task: with ``setup=load`` and ``setup_arg=spec``, each worke
 
 A context built this way must not change the results: ``fn(context, task)`` has to return what it
 would return with a freshly built context (the equality tests compare the executors on that).
+
+Infrastructure failures
+-----------------------
+A worker process that dies (killed, out of memory) breaks the whole local pool, and a Ray actor can be
+lost with its node. Neither says anything about the runs in flight, so they are not failures of those
+runs: the tasks without an outcome are run again on a fresh pool (at most :data:`MAX_RESTARTS` times),
+and what still has no outcome is handed over as an outcome with ``infrastructure=True``, which the
+runner leaves pending (not stored), so ``--resume`` runs it. Worker processes watch their parent and
+exit when it dies (``PR_SET_PDEATHSIG`` on Linux, and a thread polling the parent's pid), so a killed
+campaign leaves no workers behind.
 """
 
 from __future__ import annotations
@@ -43,6 +53,7 @@ import time
 import traceback
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
@@ -87,6 +98,11 @@ class TaskOutcome(Generic[T, R]):
         The formatted traceback of a failure, for logs.
     wall_s : float
         Wall time of the call in seconds (as measured where it ran).
+    infrastructure : bool
+        The task has no result because its worker died or was lost (not because it raised): it is to
+        be run again, never stored as the run's result.
+    peak_rss_mb : float or None
+        Peak resident memory of the worker process that ran it, in MB (Linux and macOS).
     """
 
     task: T
@@ -94,10 +110,25 @@ class TaskOutcome(Generic[T, R]):
     error: str | None = None
     traceback: str | None = None
     wall_s: float = 0.0
+    infrastructure: bool = False
+    peak_rss_mb: float | None = None
 
     @property
     def ok(self) -> bool:
         return self.error is None
+
+
+#: How many times the tasks left without an outcome by a broken pool or a lost actor are run again.
+MAX_RESTARTS = 2
+
+
+def _peak_rss_mb() -> float | None:
+    try:
+        import resource
+    except ImportError:  # not on a POSIX system
+        return None
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / (1 << 20) if sys.platform == "darwin" else peak / 1024  # bytes on macOS, KiB elsewhere
 
 
 def call_task(fn: Callable[[T], R], task: T) -> TaskOutcome[T, R]:
@@ -106,20 +137,57 @@ def call_task(fn: Callable[[T], R], task: T) -> TaskOutcome[T, R]:
     try:
         value = fn(task)
     except Exception as exc:  # a failing run is a result, not a crash of the campaign
-        return TaskOutcome(
-            task, None, f"{type(exc).__name__}: {exc}", traceback.format_exc(), time.perf_counter() - start
-        )
-    return TaskOutcome(task, value, None, None, time.perf_counter() - start)
+        return TaskOutcome(task, None, f"{type(exc).__name__}: {exc}", traceback.format_exc(),
+                           time.perf_counter() - start, peak_rss_mb=_peak_rss_mb())
+    return TaskOutcome(task, value, None, None, time.perf_counter() - start, peak_rss_mb=_peak_rss_mb())
 
 
-def _set_worker_context(setup: Callable[[S], Any], setup_arg: S) -> None:
-    """Pool initializer: build this worker process's context once."""
-    global _worker_context
-    _worker_context = setup(setup_arg)
+def die_with_parent() -> None:
+    """End this process when its parent dies: ``PR_SET_PDEATHSIG`` where Linux offers it, and a daemon
+    thread that polls the parent's pid (which changes when the parent dies) everywhere."""
+    import signal
+    import threading
+
+    parent = os.getppid()
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # 1 = PR_SET_PDEATHSIG
+        except (OSError, AttributeError):  # no libc to call: the thread below still watches
+            pass
+    if os.getppid() != parent:  # the parent died before the signal was armed
+        os._exit(1)
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="wamival-parent-watch", daemon=True).start()
+
+
+#: A spawned worker's setup error (the initializer keeps it, so the pool stays usable and every task
+#: of that worker fails with it, as documented for ``setup``).
+_worker_setup_error: BaseException | None = None
+
+
+def _init_worker(setup: Callable[[S], Any] | None, setup_arg: S) -> None:
+    """Pool initializer: watch the parent, then build this worker process's context once."""
+    global _worker_context, _worker_setup_error
+    die_with_parent()
+    if setup is not None:
+        try:
+            _worker_context = setup(setup_arg)
+        except Exception as exc:  # every task of this worker reports it
+            _worker_setup_error = exc
 
 
 def _call_with_worker_context(fn: Callable[[Any, T], R], task: T) -> TaskOutcome[T, R]:
     """``call_task`` of ``fn(context, task)`` with the context the initializer built in this process."""
+    if _worker_setup_error is not None:
+        exc = _worker_setup_error
+        return TaskOutcome(task, None, f"{type(exc).__name__}: worker setup failed: {exc}")
     return call_task(functools.partial(fn, _worker_context), task)
 
 
@@ -220,6 +288,23 @@ class RayExecutor(Executor):
         _run_ray(fn, tasks, self.workers, self.address, deliver, setup, setup_arg)
 
 
+def check_ray_address(address: str, timeout_s: float = 5.0) -> None:
+    """Refuse, before any work, a Ray cluster address nothing answers at (``ray.init`` would retry for
+    minutes): a TCP connection to ``host:port`` (``ray://`` prefix allowed; ``auto`` is not checked)."""
+    import socket
+
+    if address == "auto":
+        return
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not port.isdigit():
+        raise ValueError(f"--ray-address {address!r} must be HOST:PORT (or ray://HOST:PORT, or auto)")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise ValueError(f"--ray-address {address}: nothing answers there ({exc.strerror or exc}); start the "
+                         "cluster (ray start --head) or give its address") from None
+
+
 def make_executor(name: str = "local", *, workers: int = 1, ray_address: str | None = None) -> Executor:
     """The executor named ``local`` or ``ray`` (the command line's ``--executor``)."""
     if name not in EXECUTORS:
@@ -286,26 +371,54 @@ def run_tasks(
 def _run_processes(fn: Callable[..., R], tasks: list[T], workers: int,
                    deliver: Callable[[TaskOutcome[T, R]], None], setup: Callable[[S], Any] | None,
                    setup_arg: S | None) -> None:
-    context = multiprocessing.get_context("spawn")
-    if setup is None:
-        pool = cf.ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=context)
-        call: Callable[..., TaskOutcome[T, R]] = call_task
-    else:
-        pool = cf.ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=context,
-                                      initializer=_set_worker_context, initargs=(setup, setup_arg))
-        call = _call_with_worker_context
+    """Run the tasks on a spawned pool; after a broken pool, run the rest on a fresh one (see the
+    module notes on infrastructure failures)."""
+    remaining = list(range(len(tasks)))
+    reason = ""
+    for _ in range(MAX_RESTARTS + 1):
+        remaining, reason = _run_pool(fn, tasks, remaining, workers, deliver, setup, setup_arg)
+        if not remaining:
+            return
+    for i in remaining:
+        deliver(TaskOutcome(tasks[i], None, f"worker processes died {MAX_RESTARTS + 1} times ({reason}); the "
+                            "run is left pending", infrastructure=True))
+
+
+def _run_pool(fn: Callable[..., R], tasks: list[T], indices: list[int], workers: int,
+              deliver: Callable[[TaskOutcome[T, R]], None], setup: Callable[[S], Any] | None,
+              setup_arg: S | None) -> tuple[list[int], str]:
+    """One pool over ``tasks[indices]``; returns the indices left without an outcome by a broken pool
+    (with the reason), or nothing."""
+    pool = cf.ProcessPoolExecutor(max_workers=min(workers, len(indices)),
+                                  mp_context=multiprocessing.get_context("spawn"),
+                                  initializer=_init_worker, initargs=(setup, setup_arg))
+    call: Callable[..., TaskOutcome[T, R]] = call_task if setup is None else _call_with_worker_context
+    delivered: set[int] = set()
     try:
-        futures = {pool.submit(call, fn, task): task for task in tasks}
+        futures = {pool.submit(call, fn, tasks[i]): i for i in indices}
         for future in cf.as_completed(futures):
+            i = futures[future]
             try:
                 outcome = future.result()
-            except Exception as exc:  # the worker died or the result did not pickle
-                outcome = TaskOutcome(futures[future], None, f"{type(exc).__name__}: worker failed: {exc}")
+            except BrokenProcessPool as exc:  # a worker died: no outcome for this run, nor for the rest
+                pool.shutdown(wait=True, cancel_futures=True)
+                return [j for j in indices if j not in delivered], f"{type(exc).__name__}: {exc}"
+            except Exception as exc:  # the result did not pickle: the run's own failure
+                outcome = TaskOutcome(tasks[i], None, f"{type(exc).__name__}: worker failed: {exc}")
+            delivered.add(i)
             deliver(outcome)
     except BaseException:
         pool.shutdown(wait=True, cancel_futures=True)
         raise
     pool.shutdown(wait=True)
+    return [], ""
+
+
+def _ray_lost_errors(ray: Any) -> tuple[type[BaseException], ...]:
+    """The Ray exceptions that mean a worker, an actor or a node was lost (not that the task raised)."""
+    names = ("RayActorError", "ActorDiedError", "ActorUnavailableError", "WorkerCrashedError",
+             "NodeDiedError", "ObjectLostError", "OwnerDiedError", "LocalRayletDiedError")
+    return tuple(getattr(ray.exceptions, n) for n in names if hasattr(ray.exceptions, n))
 
 
 def _run_ray(fn: Callable[..., R], tasks: list[T], workers: int, address: str | None,
@@ -319,45 +432,72 @@ def _run_ray(fn: Callable[..., R], tasks: list[T], workers: int, address: str | 
         ) from None
     started = False
     if not ray.is_initialized():
-        if address is not None:
-            ray.init(address=address, log_to_driver=False)
-        else:
-            # Like spawned processes, the workers of a local instance see the driver's import path.
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
-                     runtime_env={"env_vars": {"PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}})
+        try:
+            if address is not None:
+                ray.init(address=address, log_to_driver=False)
+            else:
+                # Like spawned processes, the workers of a local instance see the driver's import path.
+                ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
+                         runtime_env={"env_vars": {"PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}})
+        except Exception as exc:  # Ray raises ConnectionError, RuntimeError, ... for an absent cluster
+            where = f"the Ray cluster at --ray-address {address}" if address else "a local Ray instance"
+            raise ValueError(f"cannot start or reach {where} ({type(exc).__name__}: "
+                             f"{' '.join(str(exc).split())[:300]}); check the address, or use --executor "
+                             "local") from None
         started = True
+    lost = _ray_lost_errors(ray)
+    attempts = [0] * len(tasks)
     try:
         fn_ref = ray.put(fn)
-        if setup is None:
-            remote_call = ray.remote(call_task)
-            pending = {remote_call.remote(fn_ref, task): task for task in tasks}
-            actor_of: dict[Any, Any] = {}
-            queue: list[T] = []
+        actor_class = None if setup is None else ray.remote(num_cpus=1)(_ContextActor)
+        remote_call = ray.remote(call_task) if setup is None else None
+        queue = list(reversed(range(len(tasks))))
+        pending: dict[Any, int] = {}
+        actor_of: dict[Any, Any] = {}
+
+        def submit(i: int, actor: Any = None) -> None:
+            if actor is None:
+                ref = remote_call.remote(fn_ref, tasks[i])
+            else:
+                ref = actor.call.remote(fn_ref, tasks[i])
+                actor_of[ref] = actor
+            pending[ref] = i
+
+        if actor_class is None:
+            while queue:
+                submit(queue.pop())
         else:
-            actor_class = ray.remote(num_cpus=1)(_ContextActor)
-            actors = [actor_class.remote(setup, setup_arg) for _ in range(min(workers, len(tasks)))]
-            queue = list(reversed(tasks))
-            pending, actor_of = {}, {}
-            for actor in actors:
-                if queue:
-                    task = queue.pop()
-                    ref = actor.call.remote(fn_ref, task)
-                    pending[ref], actor_of[ref] = task, actor
+            for _ in range(min(workers, len(tasks))):
+                submit(queue.pop(), actor_class.remote(setup, setup_arg))
         try:
             while pending:
                 done, _ = ray.wait(list(pending), num_returns=1)
                 for ref in done:
-                    task = pending.pop(ref)
+                    i = pending.pop(ref)
+                    actor = actor_of.pop(ref, None)
+                    outcome: TaskOutcome[T, R] | None
+                    actor_lost = False
                     try:
                         outcome = ray.get(ref)
-                    except Exception as exc:  # the worker died or the task could not be run
-                        outcome = TaskOutcome(task, None, f"{type(exc).__name__}: worker failed: {exc}")
-                    actor = actor_of.pop(ref, None)
-                    if actor is not None and queue:  # the actor is free: hand it the next task
-                        nxt = queue.pop()
-                        nref = actor.call.remote(fn_ref, nxt)
-                        pending[nref], actor_of[nref] = nxt, actor
-                    deliver(outcome)
+                    except lost as exc:  # the actor or its node is gone: run the task again elsewhere
+                        attempts[i] += 1
+                        actor_lost = True
+                        if attempts[i] <= MAX_RESTARTS:
+                            queue.append(i)
+                            outcome = None
+                        else:
+                            outcome = TaskOutcome(tasks[i], None, f"{type(exc).__name__}: Ray lost the "
+                                                  f"worker {attempts[i]} times; the run is left pending",
+                                                  infrastructure=True)
+                    except Exception as exc:  # the task could not be run (e.g. its result did not pickle)
+                        outcome = TaskOutcome(tasks[i], None, f"{type(exc).__name__}: worker failed: {exc}")
+                    if actor_class is None:
+                        while queue:
+                            submit(queue.pop())
+                    elif queue:  # the actor is free (or replaced, when it was lost): the next task
+                        submit(queue.pop(), actor_class.remote(setup, setup_arg) if actor_lost else actor)
+                    if outcome is not None:
+                        deliver(outcome)
         except BaseException:
             for ref in pending:
                 ray.cancel(ref)

@@ -2,7 +2,8 @@
 
 This is the resumable loop of a campaign: skip the keys already in the store, run the rest with
 :func:`wamival.campaign.executors.run_tasks`, and write each record (or the failure record of a task
-that raised) as soon as it arrives. Killing the process at any point loses only the runs in flight.
+that raised) as soon as it arrives. Killing the process at any point loses only the runs in flight; a
+run whose worker died is not a result and stays pending (see :mod:`wamival.campaign.executors`).
 """
 
 from __future__ import annotations
@@ -23,11 +24,16 @@ T = TypeVar("T")
 
 @dataclass(frozen=True)
 class RunSummary:
-    """Counts of one pass: runs skipped (already in the store), done (written now), failed (of done)."""
+    """Counts of one pass: runs skipped (already in the store), done (written now), failed (of done),
+    and pending: runs without a result because their worker died or was lost (not written, so that
+    ``--resume`` runs them), with the reason and the workers' peak memory (MB, when measured)."""
 
     skipped: int
     done: int
     failed: int
+    pending: int = 0
+    pending_reason: str | None = None
+    worker_peak_mb: float | None = None
 
 
 def run_into_store(
@@ -69,10 +75,17 @@ def run_into_store(
         raise ValueError("campaign tasks must have distinct run keys; the grid lists a run twice")
     done = store.done_keys(include_failed=not retry_failed)
     pending = [t for t, k in zip(task_list, keys, strict=True) if k not in done]
-    counts = {"done": 0, "failed": 0}
+    counts = {"done": 0, "failed": 0, "pending": 0}
+    notes: dict[str, Any] = {"reason": None, "peak": None}
 
     def write(outcome: TaskOutcome[T, RunRecord]) -> None:
         key = key_of(outcome.task)
+        if outcome.peak_rss_mb is not None:
+            notes["peak"] = max(notes["peak"] or 0.0, outcome.peak_rss_mb)
+        if outcome.infrastructure:  # no result: the run stays pending, never a stored failure
+            counts["pending"] += 1
+            notes["reason"] = outcome.error
+            return
         if outcome.ok:
             record = outcome.value
             if not isinstance(record, RunRecord) or record.key != key:
@@ -89,4 +102,5 @@ def run_into_store(
 
     run_tasks(fn, pending, executor=executor, setup=setup, setup_arg=setup_arg, on_result=write,
               show_progress=show_progress)
-    return RunSummary(skipped=len(task_list) - len(pending), done=counts["done"], failed=counts["failed"])
+    return RunSummary(skipped=len(task_list) - len(pending), done=counts["done"], failed=counts["failed"],
+                      pending=counts["pending"], pending_reason=notes["reason"], worker_peak_mb=notes["peak"])

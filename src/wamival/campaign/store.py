@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from wamival import __version__
+from wamival.errors import InputError, require_file
 from wamival.io import canonical_json, config_hash, plain_values
 from wamival.validate.distance import TrackDistances
 from wamival.validate.records import RunKey, RunRecord
@@ -109,16 +110,84 @@ def _config_difference(old: Any, new: Any, prefix: str = "") -> list[str]:
                 out.extend(_config_difference(old[key], new[key], name + "."))
         return out
     if old != new:
-        return [f"{prefix.rstrip('.')}: {json.dumps(old)} in the store, {json.dumps(new)} now"]
+        name = prefix.rstrip(".")
+        if name.startswith("inputs.") and isinstance(old, str) and isinstance(new, str):  # SHA-256 digests
+            return [f"the scene's {name[len('inputs.'):]} changed since the store was made "
+                    f"(sha256 {old[:12]}... then, {new[:12]}... now)"]
+        return [f"{name}: {json.dumps(old)} in the store, {json.dumps(new)} now"]
     return []
+
+
+#: Types a stored value of each column may have (SQLite keeps whatever a hand edit put there).
+_INT, _NUM, _TEXT = (int,), (int, float), (str,)
+_COLUMN_TYPES: dict[str, tuple[type, ...]] = {
+    "target": _INT, "s": _INT, "k": _INT, "strategy": _TEXT, "norm": _TEXT, "attack_budget": _NUM, "ok": _INT,
+    "dist_sum": _NUM, "dist_mean": _NUM, "dist_max": _NUM, "dist_count": _INT, "steps": _INT,
+    "original_halted": _INT, "attacked_halted": _INT, "original_halt_step": _INT,
+    "attacked_halt_step": _INT, "distance": _TEXT, "thresholds": _TEXT, "violated": _TEXT, "linf": _NUM,
+    "l2": _NUM, "l0": _NUM, "n_perturbed": _INT, "coverage": _NUM, "wall_s": _NUM, "tracks": _TEXT,
+    "error": _TEXT, "finished_at": _TEXT,
+}
+_NULLABLE = {"error", "dist_sum", "dist_mean", "dist_max", "dist_count", "steps", "original_halted",
+             "attacked_halted", "original_halt_step", "attacked_halt_step", "distance", "linf", "l2", "l0",
+             "coverage"}
+
+
+def _check_row(row: Mapping[str, Any], path: Path) -> None:
+    """A row's values are of their columns' types (an edited or damaged store holds anything)."""
+    for column, types in _COLUMN_TYPES.items():
+        value = row[column]
+        if value is None and column in _NULLABLE:
+            continue
+        if isinstance(value, bool) or not isinstance(value, types) or (
+                isinstance(value, float) and value != value):
+            key = ", ".join(f"{c}={row[c]!r}" for c in KEY_COLUMNS)
+            want = {_INT: "an integer", _NUM: "a number", _TEXT: "text"}[types]
+            raise InputError(f"results store {path}: the run ({key}) holds {value!r} in column {column}, "
+                             f"which must be {want}; the store was edited or damaged, rerun the campaign")
+
+
+class StoreLock:
+    """An exclusive lock on a results store for the one process that writes it (``flock`` on the
+    file ``<store>.lock``, released when the process ends, however it ends)."""
+
+    def __init__(self, store_path: Path) -> None:
+        import fcntl
+        import os
+
+        self.path = store_path.with_name(store_path.name + ".lock")
+        self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(self._fd, 64).decode("ascii", "replace").strip() or "another process"
+            os.close(self._fd)
+            raise StoreLockedError(
+                f"results store {store_path} is being written by {holder}; a second writer would redo its "
+                "runs, so wait for it to finish (or end it) and then --resume"
+            ) from None
+        os.ftruncate(self._fd, 0)
+        os.write(self._fd, f"wamival pid {os.getpid()}".encode("ascii"))
+
+    def release(self) -> None:
+        import os
+
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1
+
+
+class StoreLockedError(InputError):
+    """A second writer tried to open a results store that a running campaign holds."""
 
 
 class ResultsStore:
     """An open results store. Create it with :func:`open_store` or :func:`load_store`."""
 
-    def __init__(self, connection: sqlite3.Connection, path: Path) -> None:
+    def __init__(self, connection: sqlite3.Connection, path: Path, lock: StoreLock | None = None) -> None:
         self._db = connection
         self.path = path
+        self._lock = lock
 
     @property
     def meta(self) -> dict[str, str]:
@@ -156,21 +225,39 @@ class ResultsStore:
         return int(self._db.execute("SELECT COUNT(*) FROM runs WHERE ok = 0").fetchone()[0])
 
     def rows(self) -> list[dict[str, Any]]:
-        """Every run as a dict of column values, ordered by key."""
-        cursor = self._db.execute(
-            f"SELECT {', '.join(ALL_COLUMNS)} FROM runs ORDER BY {', '.join(KEY_COLUMNS)}"
-        )
-        return [dict(zip(ALL_COLUMNS, row, strict=True)) for row in cursor.fetchall()]
+        """Every run as a dict of column values, ordered by key; each value checked to be of its
+        column's type (:class:`~wamival.errors.InputError` naming the run and column otherwise)."""
+        try:
+            cursor = self._db.execute(
+                f"SELECT {', '.join(ALL_COLUMNS)} FROM runs ORDER BY {', '.join(KEY_COLUMNS)}"
+            )
+            rows = [dict(zip(ALL_COLUMNS, row, strict=True)) for row in cursor.fetchall()]
+        except sqlite3.DatabaseError as exc:
+            raise InputError(f"results store {self.path} cannot be read ({exc}); it is damaged: restore "
+                             "a copy or rerun the campaign into a new --out") from None
+        for row in rows:
+            _check_row(row, self.path)
+        return rows
 
     def records(self) -> list[RunRecord]:
         """Every run as a :class:`RunRecord`, ordered by key."""
-        return [_record_from_row(row) for row in self.rows()]
+        out = []
+        for row in self.rows():
+            try:
+                out.append(_record_from_row(row))
+            except (ValueError, TypeError, KeyError) as exc:  # JSON columns edited by hand
+                key = ", ".join(f"{c}={row[c]!r}" for c in KEY_COLUMNS)
+                raise InputError(f"results store {self.path}: the run ({key}) cannot be read back "
+                                 f"({type(exc).__name__}: {exc}); the store was edited or damaged") from None
+        return out
 
     def __iter__(self) -> Iterator[RunRecord]:
         return iter(self.records())
 
     def close(self) -> None:
         self._db.close()
+        if self._lock is not None:
+            self._lock.release()
 
     def __enter__(self) -> ResultsStore:
         return self
@@ -186,10 +273,24 @@ def _connect(path: Path) -> sqlite3.Connection:
         db.execute("PRAGMA synchronous=FULL")
     except sqlite3.DatabaseError as exc:
         db.close()
-        raise ValueError(
+        raise InputError(
             f"{path} is not a wamival results store ({exc}); give the store of a campaign"
         ) from None
     return db
+
+
+def _check_integrity(db: sqlite3.Connection, path: Path) -> None:
+    """``PRAGMA integrity_check`` of an existing store: a damaged page is an error, not a short store."""
+    try:
+        problems = [row[0] for row in db.execute("PRAGMA integrity_check").fetchall()]
+    except sqlite3.DatabaseError as exc:
+        problems = [str(exc)]
+    if problems != ["ok"]:
+        db.close()
+        raise InputError(
+            f"results store {path} is damaged (integrity check: {'; '.join(problems[:3])}); restore a copy, "
+            "or rerun the campaign into a new --out"
+        )
 
 
 def _read_meta(db: sqlite3.Connection, path: Path) -> dict[str, str]:
@@ -198,15 +299,15 @@ def _read_meta(db: sqlite3.Connection, path: Path) -> dict[str, str]:
         db.execute("SELECT COUNT(*) FROM runs").fetchone()
     except sqlite3.DatabaseError as exc:
         db.close()
-        raise ValueError(
+        raise InputError(
             f"{path} is not a wamival results store ({exc}); give the store of a campaign"
         ) from None
     if "config_hash" not in meta or "config" not in meta:
         db.close()
-        raise ValueError(f"{path} is not a wamival results store (no config in its meta table)")
+        raise InputError(f"{path} is not a wamival results store (no config in its meta table)")
     if int(meta.get("schema_version", "0")) != SCHEMA_VERSION:
         db.close()
-        raise ValueError(
+        raise InputError(
             f"{path} has store schema {meta.get('schema_version')}, this wamival reads {SCHEMA_VERSION}; "
             "rerun the campaign into a new --out"
         )
@@ -242,32 +343,45 @@ def open_store(path: str | Path, config: Any, *, resume: bool,
     fixed = dict(fixed or {})
     text = canonical_json(config)
     digest = config_hash(config)
-    if path.exists():
+    if path.exists() or path.is_symlink():
         if not resume:
             raise FileExistsError(
                 f"results store {path} already exists; pass --resume to continue it, or use a new --out"
             )
-        db = _connect(path)
-        meta = _read_meta(db, path)
+        require_file(path, "a results store (results.sqlite of a campaign)")
+        lock = StoreLock(path)
+        try:
+            db = _connect(path)
+            _check_integrity(db, path)
+            meta = _read_meta(db, path)
+        except BaseException:
+            lock.release()
+            raise
         for key, value in fixed.items():
             if key in meta and meta[key] != value:
                 db.close()
-                raise ValueError(
+                lock.release()
+                raise InputError(
                     f"store {path} was made with {key} = {meta[key]} and this run asks for {value}: a "
                     f"campaign keeps one {key} for its clean run and every replay; resume with --set "
                     f"{key}={meta[key]} or use a new --out"
                 )
         if meta["config_hash"] != digest:
             db.close()
+            lock.release()
             diff = _config_difference(json.loads(meta["config"]), json.loads(text)) or [
                 "equal values of different types (e.g. 1 and 1.0)"
             ]
-            raise ValueError(
+            raise InputError(
                 f"store was made by a different config: {'; '.join(diff[:8])}"
                 f"{' ...' if len(diff) > 8 else ''}; use a new --out or the same config"
             )
-        return ResultsStore(db, path)
+        return ResultsStore(db, path, lock)
     path.parent.mkdir(parents=True, exist_ok=True)
+    lock = StoreLock(path)
+    if path.exists():  # another process created it between our look and our lock
+        lock.release()
+        raise FileExistsError(f"results store {path} appeared while this campaign started; use --resume")
     db = _connect(path)
     now = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
     with db:
@@ -280,15 +394,18 @@ def open_store(path: str | Path, config: Any, *, resume: bool,
                 *fixed.items(),
             ],
         )
-    return ResultsStore(db, path)
+    return ResultsStore(db, path, lock)
 
 
 def load_store(path: str | Path) -> ResultsStore:
-    """Open an existing store whatever its config (for reading, e.g. by the report)."""
+    """Open an existing store whatever its config (for reading, e.g. by the report; no lock is taken,
+    and a campaign may be writing it meanwhile). Its integrity is checked first."""
     path = Path(path)
-    if not path.is_file():
+    if not (path.exists() or path.is_symlink()):
         raise FileNotFoundError(f"results store {path} does not exist; run a campaign with --out first")
+    require_file(path, "a results store (results.sqlite of a campaign)")
     db = _connect(path)
+    _check_integrity(db, path)
     _read_meta(db, path)
     return ResultsStore(db, path)
 

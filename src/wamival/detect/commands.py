@@ -12,6 +12,8 @@ from pathlib import Path
 from typing import Any
 
 from wamival.config import Config
+from wamival.options import integer, number
+from wamival.options import workers as workers_option
 
 __all__ = [
     "evaluate_files",
@@ -31,12 +33,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                           "model_card.json.")
     p.add_argument("scenes", nargs="+", type=Path, metavar="SCENE_DIR")
     p.add_argument("--out", required=True, type=Path, metavar="MODELS_DIR")
-    p.add_argument("--epochs", type=int, default=None,
+    p.add_argument("--epochs", type=integer(low=1), default=None,
                    help="epochs for both networks (default: training.epochs_dr / epochs_lp, 6)")
-    p.add_argument("--seed", type=int, default=None, help="training seed (default: training.seed, 0)")
-    p.add_argument("--max-frames", type=int, default=None,
+    p.add_argument("--seed", type=integer(low=0), default=None,
+                   help="training seed (default: training.seed, 0)")
+    p.add_argument("--max-frames", type=integer(low=0), default=None,
                    help="frames per scene at most (0: all; default: training.max_frames_per_scene)")
-    p.add_argument("--force", action="store_true", help="replace MODELS_DIR if it exists")
+    p.add_argument("--force", action="store_true",
+                   help="replace MODELS_DIR if an earlier `wamival train` wrote it")
     p.add_argument("--architecture", default=None, metavar="MODULE:FUNCTION",
                    help="train a user's pair: the function returns the untrained (dr, lp) networks "
                         "(default: the package's N_dr and N_lp)")
@@ -48,12 +52,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--models", default=None, metavar="DIR|MODULE:FUNCTION",
                    help="models directory or a user's pair as module:function (default: the package's "
                         "trained pair)")
-    p.add_argument("--out", required=True, type=Path, metavar="CSV")
+    p.add_argument("--out", required=True, type=Path, metavar="CSV",
+                   help="detections CSV (siblings CSV_frames.csv, CSV_homographies.csv, CSV_stages.npz)")
+    p.add_argument("--force", action="store_true",
+                   help="replace the output files if an earlier `wamival detect` wrote them")
     p.add_argument("--executor", choices=("local", "ray"), default="local",
                    help="with --workers N > 1 or ray: split the sequence into chunks overlapping by L frames "
                         "on local processes or Ray, and merge (the same detections as one process)")
-    p.add_argument("--workers", type=int, default=1, metavar="N",
-                   help="chunks run at once (default 1: this process, one pass)")
+    p.add_argument("--workers", type=workers_option, default=1, metavar="N",
+                   help="chunks run at once, at most the CPU count (default 1: this process, one pass)")
     p.add_argument("--ray-address", metavar="ADDR", default=None,
                    help="address of a running Ray cluster (with --executor ray; the scene and models "
                         "directories must be at the same path on every node)")
@@ -64,7 +71,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                           "(TP: an unmatched moving vehicle within RADIUS px, one-to-one).")
     p.add_argument("scene", type=Path, metavar="SCENE_DIR")
     p.add_argument("detections", type=Path, metavar="CSV")
-    p.add_argument("--radius", type=float, default=10.0)
+    p.add_argument("--radius", type=number(low=0, low_open=True), default=10.0,
+                   help="largest distance of a match in px (default 10)")
     p.add_argument("--json", action="store_true",
                    help="print the full result (with per-frame figures) as JSON")
     p.set_defaults(func=run_evaluate)
@@ -81,6 +89,7 @@ def run_train(args: argparse.Namespace, config: Config) -> int:
     from wamival.detect.models import save_models
     from wamival.detect.training import collect_training_data, train_models
     from wamival.io import atomic_directory
+    from wamival.outputs import OutputPlan
     from wamival.scene.directory import open_scene
 
     _set_threads(config)
@@ -88,9 +97,9 @@ def run_train(args: argparse.Namespace, config: Config) -> int:
         from wamival.detect.models import build_user_pair
 
         build_user_pair(args.architecture, config.cnn, option="--architecture")  # fail before the data
-    if args.out.exists() and not args.force:
-        raise FileExistsError(f"models directory {args.out} already exists; choose another path or "
-                              "pass --force")
+    plan = OutputPlan("wamival train", force=args.force, inputs=args.scenes)
+    plan.directory(args.out)
+    plan.check()
     scenes = [open_scene(p) for p in args.scenes]
     kw: dict[str, Any] = {}
     if args.seed is not None:
@@ -106,6 +115,7 @@ def run_train(args: argparse.Namespace, config: Config) -> int:
     card["scenes"] = [{"path": str(p), **s.metadata()} for p, s in zip(args.scenes, scenes, strict=True)]
     with atomic_directory(args.out, overwrite=args.force) as tmp:
         save_models(tmp, models.dr, models.lp, card)
+    plan.mark()
     v = card["validation"]
     print(f"wrote {args.out}: N_dr validation accuracy {v['dr']['accuracy']:.3f} precision "
           f"{v['dr']['precision']:.3f} recall {v['dr']['recall']:.3f}; N_lp peak precision "
@@ -124,7 +134,7 @@ def write_stages(path: Path, records: list) -> Path:
 
     from wamival.io import atomic_path
 
-    out = path.with_name(f"{path.stem}_stages.npz")
+    out = stages_path(path)
     with atomic_path(out) as tmp, tmp.open("wb") as fh:
         np.savez_compressed(
             fh, frames=np.array([r.frame for r in records], np.int64),
@@ -137,15 +147,39 @@ def write_stages(path: Path, records: list) -> Path:
     return out
 
 
+def stages_path(path: Path) -> Path:
+    """The stages file beside a detections CSV: ``<stem>_stages.npz``."""
+    return path.with_name(f"{path.stem}_stages.npz")
+
+
+STAGE_ARRAYS = ("frames", "counts", "xy", "dr_prob", "flags")
+
+
 def read_stages(path: Path, dr_threshold: float) -> dict[str, dict[int, Any]] | None:
-    """The per-stage points written by :func:`write_stages` (None when the file is absent)."""
+    """The per-stage points written by :func:`write_stages` (None when the file is absent).
+
+    Raises :class:`~wamival.errors.InputError` naming the file when it is not such a file (truncated,
+    arrays missing or of the wrong shapes).
+    """
     import numpy as np
 
-    src = path.with_name(f"{path.stem}_stages.npz")
-    if not src.is_file():
+    from wamival.errors import InputError, read_npz
+
+    src = stages_path(path)
+    if not (src.exists() or src.is_symlink()):
         return None
-    with np.load(src, allow_pickle=False) as z:
-        frames, counts, xy, prob, flags = z["frames"], z["counts"], z["xy"], z["dr_prob"], z["flags"]
+    what = f"the stages file `wamival detect` writes beside {path.name} (arrays {', '.join(STAGE_ARRAYS)})"
+    z = read_npz(src, what, STAGE_ARRAYS)
+    frames, counts, xy, prob, flags = (z[n] for n in STAGE_ARRAYS)
+    n = len(frames) if frames.ndim == 1 else -1
+    ok = (n >= 0 and frames.dtype.kind in "iu" and counts.shape == (n,) and counts.dtype.kind in "iu"
+          and flags.shape == (n,) and flags.dtype.kind == "U" and xy.ndim == 2 and xy.shape[1:] == (2,)
+          and xy.dtype.kind == "f" and prob.ndim == 1 and prob.dtype.kind == "f"
+          and bool(np.all(counts >= 0)) and int(counts.sum()) == len(xy) == len(prob))
+    if not ok:
+        raise InputError(f"{src}: arrays of inconsistent shapes or types (frames {frames.shape}, counts "
+                         f"{counts.shape}, xy {xy.shape}, dr_prob {prob.shape}, flags {flags.shape}); give "
+                         f"{what}, or delete it to evaluate the final detections only")
     out: dict[str, dict[int, Any]] = {"background": {}, "dr": {}}
     start = 0
     for f, n, fl in zip(frames, counts, flags, strict=True):
@@ -159,21 +193,26 @@ def read_stages(path: Path, dr_threshold: float) -> dict[str, dict[int, Any]] | 
 
 
 def run_detect(args: argparse.Namespace, config: Config) -> int:
-    from wamival.detect.detections_io import write_detections_csv
+    from wamival.detect.detections_io import frames_path, homographies_path, write_detections_csv
     from wamival.detect.models import resolve_models
     from wamival.detect.pipeline import detect_scene
+    from wamival.outputs import OutputPlan
     from wamival.scene.directory import open_scene
 
     _set_threads(config)
-    if args.workers < 1:
-        raise ValueError(f"--workers must be >= 1, got {args.workers}")
     if args.ray_address is not None and args.executor != "ray":
         raise ValueError("--ray-address needs --executor ray")
+    plan = OutputPlan("wamival detect", force=args.force, inputs=[args.scene, args.models])
+    for path in (args.out, frames_path(args.out), homographies_path(args.out), stages_path(args.out)):
+        plan.file(path)
+    plan.check()
     chunked = args.executor == "ray" or args.workers > 1
     if chunked:
-        from wamival.campaign.executors import make_executor
+        from wamival.campaign.executors import check_ray_address, make_executor
         from wamival.detect.chunked import detect_scene_chunked
 
+        if args.ray_address is not None:
+            check_ray_address(args.ray_address)
         executor = make_executor(args.executor, workers=args.workers, ray_address=args.ray_address)
         records = detect_scene_chunked(args.scene, config=config, executor=executor, models=args.models)
     else:
@@ -182,6 +221,7 @@ def run_detect(args: argparse.Namespace, config: Config) -> int:
         records = detect_scene(scene, config=config, models=models)
     write_detections_csv(args.out, [r.detections for r in records])
     write_stages(args.out, records)
+    plan.mark()
     n = sum(len(r.detections) for r in records)
     failed = [r.frame for r in records if "registration-failed" in r.flags]
     print(f"wrote {args.out}: {n} detections in {len(records)} frames"
@@ -204,10 +244,18 @@ def evaluate_files(scene_dir: Path, detections: Path, *, config: Config, radius:
         observable_points,
         observable_truths,
     )
+    from wamival.errors import InputError
     from wamival.scene.directory import open_scene
 
     scene = open_scene(scene_dir)
     frames = read_detections_csv(detections)
+    first, last = frames[0].frame, frames[-1].frame  # consecutive, as the reader checks
+    if (first, last) != (1, len(scene)):
+        raise InputError(
+            f"{detections} holds frames {first}..{last} but the scene {scene_dir} has frames "
+            f"1..{len(scene)}; scoring a part of the scene would misstate precision and recall, so detect "
+            "over the whole scene (`wamival detect`)"
+        )
     truths = {}
     homs = {}
     for f in scene:

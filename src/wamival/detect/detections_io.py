@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from wamival.errors import InputError
 from wamival.io import atomic_path, read_csv_table
 from wamival.scene.homographies import Homographies, read_homographies_csv, write_homographies_csv
 from wamival.types import Detection, FrameDetections
@@ -126,23 +127,23 @@ def read_detections_csv(path: str | os.PathLike[str]) -> list[FrameDetections]:
             by_frame.setdefault(frame, []).append(detection)
 
     h_path = homographies_path(path)
-    homographies = read_homographies_csv(h_path) if h_path.is_file() else Homographies(
+    homographies = read_homographies_csv(h_path) if h_path.exists() else Homographies(
         np.zeros(0, np.int64), np.zeros((0, 3, 3))
     )
     pairs = zip(homographies.from_frames, homographies.matrices, strict=True)
     cur_from_prev = {int(f) + 1: m for f, m in pairs}
 
     f_path = frames_path(path)
-    if f_path.is_file():
+    if f_path.exists():
         listed = _read_frames(f_path)
         for frame, dets in by_frame.items():
             if frame not in listed:
-                raise ValueError(
+                raise InputError(
                     f"{path}: detections for frame {frame}, which {f_path.name} does not list; "
                     "add the frame there or remove the rows"
                 )
             if len(dets) != listed[frame][0]:
-                raise ValueError(
+                raise InputError(
                     f"{path}: frame {frame} has {len(dets)} detection rows but {f_path.name} says "
                     f"{listed[frame][0]}; the files are out of step, write them again"
                 )
@@ -152,11 +153,11 @@ def read_detections_csv(path: str | os.PathLike[str]) -> list[FrameDetections]:
         numbers = sorted(set(by_frame) | set(cur_from_prev))
         flags = {f: () for f in numbers}
     if not numbers:
-        raise ValueError(f"{path}: no frames (no detection rows and no frame list); the file is empty")
+        raise InputError(f"{path}: no frames (no detection rows and no frame list); the file is empty")
     _check_consecutive(numbers, str(path))
     stray = sorted(set(cur_from_prev) - set(numbers))
     if stray:
-        raise ValueError(
+        raise InputError(
             f"{h_path}: homographies into frame(s) {stray} outside frames {numbers[0]}..{numbers[-1]}; "
             "remove those rows"
         )
@@ -177,18 +178,18 @@ def _parse_row(row: dict[str, str | None], path: Path, lineno: int) -> tuple[int
         values = [float(row[c] or "") for c in ("x", "y", "score")]
         provenance = [int(row[c] or "") for c in ("candidate", "window", "peak")]
     except (TypeError, ValueError):
-        raise ValueError(
+        raise InputError(
             f"{path}: line {lineno} is malformed (frame, candidate, window, peak must be integers; "
             f"x, y, score numbers): {row}"
         ) from None
     if frame < 1:
-        raise ValueError(f"{path}: line {lineno} is for frame {frame}; frames are numbered from 1")
+        raise InputError(f"{path}: line {lineno} is for frame {frame}; frames are numbered from 1")
     if not all(np.isfinite(values)):
-        raise ValueError(f"{path}: line {lineno} has a non-finite x, y or score: {row}")
+        raise InputError(f"{path}: line {lineno} has a non-finite x, y or score: {row}")
     try:
         detection = Detection(values[0], values[1], values[2], str(row["source"]), *provenance)
     except ValueError as exc:
-        raise ValueError(f"{path}: line {lineno}: {exc}") from None
+        raise InputError(f"{path}: line {lineno}: {exc}") from None
     return frame, detection
 
 
@@ -199,11 +200,11 @@ def _read_frames(path: Path) -> dict[int, tuple[int, tuple[str, ...]]]:
             try:
                 frame, count = int(row["frame"] or ""), int(row["n_detections"] or "")
             except (TypeError, ValueError):
-                raise ValueError(
+                raise InputError(
                     f"{path}: line {lineno} is malformed (frame, n_detections must be integers): {row}"
                 ) from None
             if frame in listed:
-                raise ValueError(f"{path}: line {lineno} lists frame {frame} a second time; remove one row")
+                raise InputError(f"{path}: line {lineno} lists frame {frame} a second time; remove one row")
             raw = row["flags"] or ""
             listed[frame] = (count, tuple(raw.split(";")) if raw else ())
     return listed
@@ -212,11 +213,11 @@ def _read_frames(path: Path) -> dict[int, tuple[int, tuple[str, ...]]]:
 def _check_consecutive(numbers: Sequence[int], what: str) -> None:
     numbers = list(numbers)
     if numbers[0] < 1:
-        raise ValueError(f"{what}: frame {numbers[0]}; frames are numbered from 1")
+        raise InputError(f"{what}: frame {numbers[0]}; frames are numbered from 1")
     for a, b in zip(numbers[:-1], numbers[1:], strict=True):
         if b != a + 1:
             gap = f"frame {a + 1}" if b == a + 2 else f"frames {a + 1}..{b - 1}"
-            raise ValueError(
+            raise InputError(
                 f"{what}: {gap} missing (frames must be consecutive); give every frame from "
                 f"{numbers[0]} to {numbers[-1]}, with no detection rows where a frame has none"
             )

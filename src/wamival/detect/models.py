@@ -31,11 +31,12 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors import SafetensorError
+from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
 
 from wamival.config import CNNConfig
 from wamival.detect.cnn import DetectionRefinementNet, LocationPredictionNet
+from wamival.errors import InputError, reading, require_file
 from wamival.io import atomic_path, write_json_atomic
 from wamival.plugins import is_function_spec, load_function
 
@@ -220,31 +221,110 @@ def save_models(directory: str | os.PathLike[str], dr: torch.nn.Module, lp: torc
     return directory
 
 
-def _load_into(net: torch.nn.Module, path: Path) -> None:
+#: Weight dtypes a models directory may hold: the float16 the package writes, or float32.
+WEIGHT_DTYPES = ("F16", "F32")
+
+
+def _tensor_header(path: Path) -> dict[str, tuple[str, tuple[int, ...]]]:
+    """``name -> (dtype, shape)`` of every tensor of a safetensors file, read from its header only."""
     if not path.is_file():
+        if path.exists():
+            raise InputError(f"{path} is a directory, not a weights file; give a safetensors file")
         raise FileNotFoundError(f"weights file {path} is missing; train models with `wamival train` or "
                                 "point --models at a directory holding dr.safetensors and lp.safetensors")
     try:
-        tensors = load_file(str(path))
-    except (SafetensorError, OSError, ValueError) as exc:
-        raise ValueError(f"{path} is not a readable safetensors file ({exc}); re-train or re-copy "
+        with safe_open(str(path), framework="pt") as fh:
+            return {k: (fh.get_slice(k).get_dtype(), tuple(fh.get_slice(k).get_shape())) for k in fh.keys()}
+    except (SafetensorError, OSError, ValueError, RuntimeError) as exc:
+        raise InputError(f"{path} is not a readable safetensors file ({exc}); re-train or re-copy "
                          "it") from None
+
+
+def check_weights(path: Path, net: torch.nn.Module) -> None:
+    """Check a weights file's header against ``net`` (which may live on the ``meta`` device, so that an
+    architecture too large for memory is refused before anything is allocated): the same tensor names
+    and shapes, float16 or float32 floating-point tensors, integer buffers as integers.
+
+    Raises :class:`~wamival.errors.InputError` naming the file, the tensor and the fix.
+    """
+    header = _tensor_header(path)
     expected = net.state_dict()
-    missing = sorted(set(expected) - set(tensors))
-    extra = sorted(set(tensors) - set(expected))
+    missing = sorted(set(expected) - set(header))
+    extra = sorted(set(header) - set(expected))
     if missing or extra:
-        raise ValueError(f"{path} does not match the {type(net).__name__} architecture: missing "
+        raise InputError(f"{path} does not match the {type(net).__name__} architecture: missing "
                          f"{missing[:4] or 'none'}, unexpected {extra[:4] or 'none'}; it was written for "
                          "another network")
     for key, ref in expected.items():
-        if tuple(tensors[key].shape) != tuple(ref.shape):
-            raise ValueError(f"{path}: tensor {key} has shape {tuple(tensors[key].shape)} but the "
-                             f"architecture in model_card.json needs {tuple(ref.shape)}; the card and "
-                             "weights disagree")
+        dtype, shape = header[key]
+        if shape != tuple(ref.shape):
+            raise InputError(f"{path}: tensor {key} has shape {shape} but the architecture in "
+                             f"model_card.json needs {tuple(ref.shape)}; the card and weights disagree")
+        if ref.is_floating_point() and dtype not in WEIGHT_DTYPES:
+            raise InputError(f"{path}: tensor {key} is {dtype}; weights must be float16 or float32 "
+                             "(F16/F32), as `wamival train` writes them")
+        if not ref.is_floating_point() and not dtype.startswith(("I", "U")):
+            raise InputError(f"{path}: tensor {key} is {dtype}; it is a counter and must be an integer")
+
+
+def _load_into(net: torch.nn.Module, path: Path) -> None:
+    check_weights(path, net)
+    try:
+        tensors = load_file(str(path))
+    except (SafetensorError, OSError, ValueError, RuntimeError) as exc:
+        raise InputError(f"{path} is not a readable safetensors file ({exc}); re-train or re-copy "
+                         "it") from None
+    expected = net.state_dict()
+    for key in expected:
         if not torch.all(torch.isfinite(tensors[key].float())):
-            raise ValueError(f"{path}: tensor {key} holds NaN or infinity; re-train the models")
+            raise InputError(f"{path}: tensor {key} holds NaN or infinity; re-train the models")
     net.load_state_dict({k: v.to(expected[k].dtype) for k, v in tensors.items()})
     net.eval()
+
+
+def read_model_card(directory: Path) -> tuple[dict[str, Any], dict[str, int]]:
+    """The model card of a models directory and its architecture parameters, checked.
+
+    ``n_previous`` in 0..MAX_PREVIOUS and odd windows in 1..MAX_WINDOW px, ``lp_output`` dividing
+    ``lp_window``: the sizes a network can be built with. Raises :class:`~wamival.errors.InputError`
+    naming the card and the key.
+    """
+    card_path = directory / CARD_FILE
+    if not card_path.exists():
+        raise FileNotFoundError(f"{card_path} is missing; a models directory needs {CARD_FILE}, "
+                                f"{DR_FILE} and {LP_FILE} (as written by `wamival train`)")
+    what = "a model card (JSON object with architecture.n_previous, dr_window, lp_window, lp_output)"
+    require_file(card_path, what)
+    with reading(card_path, what):
+        text = card_path.read_text(encoding="utf-8")
+    try:
+        card = json.loads(text)
+    except (json.JSONDecodeError, RecursionError) as exc:
+        raise InputError(f"{card_path} is not valid JSON ({exc}); give {what}") from None
+    arch = card.get("architecture") if isinstance(card, dict) else None
+    if not isinstance(arch, dict):
+        raise InputError(f"{card_path} is not a valid model card (no architecture table); give {what}")
+    params: dict[str, int] = {}
+    for key, low, high in (("n_previous", 0, MAX_PREVIOUS), ("dr_window", 1, MAX_WINDOW),
+                           ("lp_window", 1, MAX_WINDOW), ("lp_output", 1, MAX_WINDOW)):
+        value = arch.get(key)
+        if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+            raise InputError(f"{card_path}: architecture.{key} must be an integer in {low}..{high}, got "
+                             f"{value!r}")
+        params[key] = value
+    for key in ("dr_window", "lp_window"):
+        if params[key] % 2 == 0:
+            raise InputError(f"{card_path}: architecture.{key} must be odd, got {params[key]}")
+    if params["lp_window"] % params["lp_output"]:
+        raise InputError(f"{card_path}: architecture.lp_output {params['lp_output']} must divide lp_window "
+                         f"{params['lp_window']}")
+    return card, params
+
+
+#: Largest window side and number of previous frames a model card may name (the paper: 21 and 45 px,
+#: N = 3); a larger card is a damaged one, refused before a network of that size is built.
+MAX_WINDOW = 255
+MAX_PREVIOUS = 16
 
 
 def load_models(directory: str | os.PathLike[str]) -> DetectorModels:
@@ -262,23 +342,23 @@ def load_models(directory: str | os.PathLike[str]) -> DetectorModels:
     if not directory.is_dir():
         raise FileNotFoundError(f"models directory {directory} does not exist; train one with "
                                 "`wamival train SCENE_DIR --out MODELS_DIR`")
-    card_path = directory / CARD_FILE
-    if not card_path.is_file():
-        raise FileNotFoundError(f"{card_path} is missing; a models directory needs {CARD_FILE}, "
-                                f"{DR_FILE} and {LP_FILE} (as written by `wamival train`)")
-    try:
-        card = json.loads(card_path.read_text(encoding="utf-8"))
-        arch = card["architecture"]
-        params = {k: int(arch[k]) for k in ARCHITECTURE_KEYS}
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
-        raise ValueError(f"{card_path} is not a valid model card (needs architecture.n_previous, dr_window, "
-                         f"lp_window, lp_output): {exc!r}") from None
-    source = arch.get("source")
-    if source:
-        dr, lp, _ = build_user_pair(str(source), params, option=f"{card_path} architecture.source")
+    card, params = read_model_card(directory)
+    source = card["architecture"].get("source")
+    if source:  # a user's pair: its function builds the networks, _load_into checks the weights first
+        option = f"{directory / CARD_FILE} architecture.source"
+        dr, lp, _ = build_user_pair(str(source), params, option=option)
     else:
-        dr = DetectionRefinementNet(params["n_previous"], params["dr_window"])
-        lp = LocationPredictionNet(params["n_previous"], params["lp_window"], params["lp_output"])
+
+        def build_dr() -> DetectionRefinementNet:
+            return DetectionRefinementNet(params["n_previous"], params["dr_window"])
+
+        def build_lp() -> LocationPredictionNet:
+            return LocationPredictionNet(params["n_previous"], params["lp_window"], params["lp_output"])
+
+        for build, name in ((build_dr, DR_FILE), (build_lp, LP_FILE)):
+            with torch.device("meta"):  # shapes only: nothing is allocated before the weights are checked
+                check_weights(directory / name, build())
+        dr, lp = build_dr(), build_lp()
     _load_into(dr, directory / DR_FILE)
     _load_into(lp, directory / LP_FILE)
     return DetectorModels(dr, lp, card)

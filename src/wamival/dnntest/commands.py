@@ -4,10 +4,16 @@ from __future__ import annotations
 
 import argparse
 import importlib
-from pathlib import Path
+import math
+import sys
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import numpy as np
 
 from wamival import vocab
 from wamival.config import Config
+from wamival.options import integer, number
 
 __all__ = ["load_model", "register", "run"]
 
@@ -25,7 +31,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="SPEC",
         help="ndr / nlp (the package's trained networks) or module:function returning a model",
     )
-    p.add_argument("--inputs", required=True, metavar="FILE", help=".npy of inputs (N, C, H, W)")
+    p.add_argument("--inputs", required=True, metavar="FILE",
+                   help=".npy of inputs (N, C, H, W), or a tests.npz written by dnntest (its inputs)")
     p.add_argument(
         "--criterion",
         metavar="CRIT",
@@ -34,17 +41,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--engine", metavar="ENGINE",
                    help=f"{vocab.one_of(vocab.ENGINES)} (default: dnntest.engine)")
     p.add_argument("--norm", choices=vocab.NORMS, help="distance norm (default: dnntest.norm)")
-    p.add_argument("--epsilon", type=float, help="distance bound (l0: number of elements)")
-    p.add_argument("--budget", type=int, help="iterations")
-    p.add_argument("--seed", type=int, help="random seed")
+    p.add_argument("--epsilon", type=number(low=0, low_open=True),
+                   help="distance bound (l0: number of elements)")
+    p.add_argument("--budget", type=integer(low=1), help="iterations")
+    p.add_argument("--seed", type=integer(low=0), help="random seed")
+
     p.add_argument("--input-range", metavar="LO,HI", help="valid input range (default 0,1)")
     p.add_argument(
         "--granularity",
         choices=("neuron", "feature"),
         help="units: neurons or feature maps (default: nc/DeepGauge neuron, MC/DC feature)",
     )
-    p.add_argument("--cond-ratio", type=float, help="MC/DC condition-feature size ratio in (0, 1]")
-    p.add_argument("--threshold", type=float, default=0.0, help="neuron-coverage threshold")
+    p.add_argument("--cond-ratio", type=number(low=0, high=1, low_open=True),
+                   help="MC/DC condition-feature size ratio in (0, 1]")
+    p.add_argument("--threshold", type=number(), default=0.0, help="neuron-coverage threshold")
     p.add_argument(
         "--profile-inputs",
         metavar="FILE",
@@ -55,12 +65,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         choices=("classifier", "heatmap"),
         help="classifier: label change; heatmap: N_lp peaks change (default: heatmap for nlp)",
     )
-    p.add_argument("--time-limit", type=float, default=1.0, help="LP engine seconds per search")
-    p.add_argument("--max-solves", type=int, default=None, metavar="N",
+    p.add_argument("--time-limit", type=number(low=0, low_open=True), default=1.0,
+                   help="LP engine seconds per search")
+    p.add_argument("--max-solves", type=integer(low=1), default=None, metavar="N",
                    help="LP engine: at most N LP solves per search, a limit independent of the machine's "
                         "load (use it with a generous --time-limit for reproducible coverage)")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (must not exist)")
-    p.add_argument("--force", action="store_true", help="replace --out if it exists")
+    p.add_argument("--force", action="store_true",
+                   help="replace --out if an earlier `wamival dnntest` wrote it")
     p.set_defaults(func=run)
 
 
@@ -69,9 +81,29 @@ def _parse_range(text: str) -> tuple[float, float]:
         lo, hi = (float(v) for v in text.split(","))
     except ValueError:
         raise ValueError(f"--input-range must be LO,HI (two numbers), got {text!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        raise ValueError(f"--input-range must be two finite numbers, got {text!r}")
     if not lo < hi:
         raise ValueError(f"--input-range must have LO < HI, got {text!r}")
     return lo, hi
+
+
+def read_inputs(path: str, option: str) -> np.ndarray:
+    """The (N, C, H, W) float32 inputs of ``option``: an ``.npy`` array, or the ``inputs`` of a
+    ``tests.npz`` written by dnntest; :class:`~wamival.errors.InputError` naming the file otherwise."""
+    import numpy as np
+
+    from wamival.errors import InputError, read_npy
+
+    what = (f"{option}: an .npy array of shape (N, C, H, W) (np.save) or a tests.npz written by "
+            "`wamival dnntest`")
+    arr = read_npy(path, what, npz_key="inputs")
+    if arr.ndim != 4 or arr.shape[0] == 0:
+        raise InputError(f"{path} holds an array of shape {arr.shape}; give {what} with N >= 1")
+    inputs = arr.astype(np.float32)
+    if not np.all(np.isfinite(inputs)):
+        raise InputError(f"{path} holds NaN or infinity (or values beyond float32); give {what}")
+    return inputs
 
 
 def load_model(spec: str) -> tuple[object, tuple[int, int, int] | None]:
@@ -109,7 +141,6 @@ def load_model(spec: str) -> tuple[object, tuple[int, int, int] | None]:
 
 
 def run(args: argparse.Namespace, config: Config) -> int:
-    import numpy as np
     import torch
 
     from wamival.dnntest.coverage import make_criterion, profile
@@ -117,6 +148,7 @@ def run(args: argparse.Namespace, config: Config) -> int:
     from wamival.dnntest.engines import make_engine
     from wamival.dnntest.model import ModelWrapper
     from wamival.dnntest.oracle import ClassifierOracle, HeatmapOracle
+    from wamival.outputs import OutputPlan
 
     d = config.dnntest
     criterion_name = args.criterion or d.criterion
@@ -130,12 +162,10 @@ def run(args: argparse.Namespace, config: Config) -> int:
         raise ValueError(f"--epsilon must be > 0, got {epsilon}")
     if budget < 1:
         raise ValueError(f"--budget must be >= 1, got {budget}")
-    path = Path(args.inputs)
-    if not path.is_file():
-        raise FileNotFoundError(f"--inputs {path} does not exist; give an .npy file of shape (N, C, H, W)")
-    inputs = np.load(path, allow_pickle=False).astype(np.float32)
-    if inputs.ndim != 4:
-        raise ValueError(f"--inputs must hold an array of shape (N, C, H, W), got {inputs.shape}")
+    plan = OutputPlan("wamival dnntest", force=args.force, inputs=[args.inputs, args.profile_inputs])
+    plan.directory(args.out)
+    plan.check()
+    inputs = read_inputs(args.inputs, "--inputs")
     model, shape = load_model(args.model)
     if not isinstance(model, torch.nn.Module):
         raise ValueError(f"--model {args.model} did not return a torch.nn.Module")
@@ -144,7 +174,7 @@ def run(args: argparse.Namespace, config: Config) -> int:
     torch.manual_seed(seed)
     prof = None
     if criterion_name in vocab.DEEPGAUGE_KINDS:
-        prof_inputs = np.load(args.profile_inputs).astype(np.float32) if args.profile_inputs else inputs
+        prof_inputs = read_inputs(args.profile_inputs, "--profile-inputs") if args.profile_inputs else inputs
         prof = profile(wrapper, prof_inputs, granularity=args.granularity or "neuron")
     criterion = make_criterion(
         criterion_name,
@@ -177,6 +207,11 @@ def run(args: argparse.Namespace, config: Config) -> int:
         out_dir=args.out,
         overwrite=args.force,
     )
+    plan.mark()
+    if suite.settings.get("interrupted"):
+        print(f"dnntest: interrupted after {suite.iterations} iterations; the {len(suite.inputs)} tests "
+              f"kept so far are in {args.out} (summary.json says interrupted)", file=sys.stderr)
+        return 130
     overall = suite.coverage["overall"]
     print(
         f"{suite.iterations} iterations, {len(suite.inputs)} tests, "

@@ -4,7 +4,11 @@ picks a seed, runs the engine, verifies and judges, and returns a :class:`TestSu
 
 from __future__ import annotations
 
+import contextlib
+import signal
+import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -80,14 +84,50 @@ class GeneratedTest:
     adversarial: bool
 
 
-def _suite_arrays(kept: list[GeneratedTest], input_shape: tuple[int, ...]) -> dict[str, np.ndarray]:
-    return {
-        "inputs": np.stack([k.input for k in kept]) if kept else np.zeros((0, *input_shape), np.float32),
-        "seed_index": np.array([k.seed_index for k in kept], dtype=np.int64),
-        "distance": np.array([k.distance for k in kept], dtype=np.float64),
-        "condition": np.array([k.condition for k in kept], dtype=str),
-        "adversarial": np.array([k.adversarial for k in kept], dtype=bool),
-    }
+class KeptTests:
+    """The tests a run keeps. In memory by default; with ``spool`` (a file path) each test's input is
+    appended to that file as it is kept (raw float32) and only its small record stays in memory, so a
+    long run's memory does not grow with its tests, and :meth:`arrays` maps the file back."""
+
+    def __init__(self, input_shape: tuple[int, ...], spool: Path | None = None) -> None:
+        self.input_shape = tuple(input_shape)
+        self.spool = spool
+        self._inputs: list[np.ndarray] = []
+        self._records: list[tuple[int, float, str, bool]] = []
+        self._file = spool.open("wb") if spool is not None else None
+
+    def append(self, test: GeneratedTest) -> None:
+        if self._file is not None:
+            self._file.write(np.ascontiguousarray(test.input, np.float32).tobytes())
+            self._file.flush()
+        else:
+            self._inputs.append(test.input)
+        self._records.append((test.seed_index, test.distance, test.condition, test.adversarial))
+
+    def __len__(self) -> int:
+        return len(self._records)
+
+    @property
+    def n_adversarial(self) -> int:
+        return sum(r[3] for r in self._records)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The suite's arrays; ``inputs`` maps the spool file when there is one."""
+        n = len(self._records)
+        if self._file is not None:
+            self._file.close()
+            # copy-on-write: callers may modify (or hand to torch) the array without touching the file
+            inputs = (np.memmap(self.spool, np.float32, mode="c", shape=(n, *self.input_shape)) if n
+                      else np.zeros((0, *self.input_shape), np.float32))
+        else:
+            inputs = np.stack(self._inputs) if n else np.zeros((0, *self.input_shape), np.float32)
+        return {
+            "inputs": inputs,
+            "seed_index": np.array([r[0] for r in self._records], dtype=np.int64),
+            "distance": np.array([r[1] for r in self._records], dtype=np.float64),
+            "condition": np.array([r[2] for r in self._records], dtype=str),
+            "adversarial": np.array([r[3] for r in self._records], dtype=bool),
+        }
 
 
 def generate_tests(
@@ -102,9 +142,14 @@ def generate_tests(
     seed: int = 0,
     oracle: Oracle | None = None,
     progress: bool | None = None,
+    spool: Path | None = None,
 ) -> TestSuite:
     """Generate tests for ``criterion`` with ``engine`` from ``inputs`` (N, *input_shape), in range;
-    writes nothing (:func:`run_dnntest` also writes the result files).
+    writes nothing but ``spool``, the file the kept inputs stream to when it is given (see
+    :class:`KeptTests`; :func:`run_dnntest` also writes the result files).
+
+    An interrupt (``KeyboardInterrupt``: Ctrl-C, or SIGTERM as the command turns it) ends the loop
+    after the tests kept so far; the suite is returned with ``settings["interrupted"]`` true.
 
     Each of ``budget`` iterations picks an uncovered condition not tried yet (uniformly, seeded), the
     input closest to meeting it, and asks the engine for a test within ``epsilon``; a candidate is kept
@@ -129,7 +174,8 @@ def generate_tests(
         acts = part if not acts else {k: torch.cat([acts[k], part[k]]) for k in acts}
     covered: set[str] = set() if criterion.pairwise else criterion.covered_by(acts)
     tried: set[str] = set()
-    kept: list[GeneratedTest] = []
+    kept = KeptTests(wrapper.input_shape, spool)
+    interrupted = False
     history: list[dict[str, float]] = []
     not_covered: dict[str, str] = {}
     engine_seconds: list[float] = []
@@ -142,8 +188,12 @@ def generate_tests(
         progress_bar(
             total=budget, desc=f"dnntest {criterion.name}/{engine.name}", unit="it", enabled=progress
         ) as bar,
+        _interruptible() as stop,
     ):
         for it in range(1, budget + 1):
+            if stop.requested:
+                interrupted, it = True, it - 1
+                break
             open_ids = [c for c in all_ids if c not in covered and c not in tried]
             if not open_ids:
                 it -= 1
@@ -176,7 +226,7 @@ def generate_tests(
                     )
                     covered |= new
                     not_covered.pop(cond.id, None)
-            n_adv = sum(k.adversarial for k in kept)
+            n_adv = kept.n_adversarial
             history.append(
                 {
                     "iteration": it,
@@ -190,7 +240,7 @@ def generate_tests(
             bar.update(1)
             bar.set_postfix(coverage=f"{100 * len(covered) / max(total, 1):.2f}%", adversarial=n_adv)
     return TestSuite(
-        **_suite_arrays(kept, wrapper.input_shape),
+        **kept.arrays(),
         coverage=criterion.coverage(covered).to_dict(),
         history=history,
         not_covered=not_covered,
@@ -205,8 +255,35 @@ def generate_tests(
             "budget": budget,
             "seed": seed,
             "input_range": list(wrapper.input_range),
+            "interrupted": interrupted,
         },
     )
+
+
+class _StopFlag:
+    requested = False
+
+
+@contextlib.contextmanager
+def _interruptible() -> Iterator[_StopFlag]:
+    """Turn Ctrl-C (SIGINT) and SIGTERM into a request to stop after the current iteration, so the tests
+    kept so far are written (in the main thread; elsewhere the signals are left alone)."""
+    flag = _StopFlag()
+    if threading.current_thread() is not threading.main_thread():
+        yield flag
+        return
+
+    def request(signum: int, frame: object) -> None:
+        if flag.requested:  # a second signal: stop at once
+            raise KeyboardInterrupt
+        flag.requested = True
+
+    previous = {sig: signal.signal(sig, request) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield flag
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def run_dnntest(
@@ -224,21 +301,36 @@ def run_dnntest(
     overwrite: bool = False,
     progress: bool | None = None,
 ) -> TestSuite:
-    """:func:`generate_tests`, then, with ``out_dir``, :func:`write_results` there."""
-    suite = generate_tests(
-        wrapper,
-        inputs,
-        criterion=criterion,
-        engine=engine,
-        norm=norm,
-        epsilon=epsilon,
-        budget=budget,
-        seed=seed,
-        oracle=oracle,
-        progress=progress,
-    )
+    """:func:`generate_tests`, then, with ``out_dir``, :func:`write_results` there.
+
+    With ``out_dir`` the kept tests stream to a hidden ``.<out_dir name>.tests.part`` file beside it as
+    they are found (removed once the results are written), and an interrupted run still writes its
+    partial result (``summary.json`` says ``"interrupted": true``).
+    """
+    spool = None
     if out_dir is not None:
-        write_results(suite, wrapper.check_inputs(inputs).numpy(), out_dir, overwrite=overwrite)
+        out = Path(out_dir)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        spool = out.with_name(f".{out.name}.tests.part")
+    try:
+        suite = generate_tests(
+            wrapper,
+            inputs,
+            criterion=criterion,
+            engine=engine,
+            norm=norm,
+            epsilon=epsilon,
+            budget=budget,
+            seed=seed,
+            oracle=oracle,
+            progress=progress,
+            spool=spool,
+        )
+        if out_dir is not None:
+            write_results(suite, wrapper.check_inputs(inputs).numpy(), out_dir, overwrite=overwrite)
+    finally:
+        if spool is not None:
+            spool.unlink(missing_ok=True)  # a mapped suite.inputs stays readable: the inode lives on
     return suite
 
 

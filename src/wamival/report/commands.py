@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from wamival.config import Config
+from wamival.options import number
 
 __all__ = ["frame_source", "register", "run"]
 
@@ -21,8 +22,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("dir", metavar="DIR", help="the campaign's output directory (or its results.sqlite)")
     parser.add_argument("--out", metavar="REPORT_DIR", help="report directory (default: DIR/report)")
+    parser.add_argument("--force", action="store_true",
+                        help="replace REPORT_DIR if an earlier `wamival report` wrote it")
     parser.add_argument(
-        "--confidence", type=float, help="confidence of the intervals (default validate.confidence)"
+        "--confidence", type=number(low=0, high=1, low_open=True, high_open=True),
+        help="confidence of the intervals (default validate.confidence)"
     )
     parser.add_argument(
         "--interval",
@@ -30,7 +34,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="binomial interval (default validate.interval)",
     )
     parser.add_argument(
-        "--q2-tolerance", type=float, default=None, metavar="X",
+        "--q2-tolerance", type=number(low=0), default=None, metavar="X",
         help="Q2 counts Test(s,k+1) as deviating less only when below Test(s,k) by more than X (px; "
         "steps for the count distance; default 0.5)",
     )
@@ -68,6 +72,7 @@ def frame_source(config: Any, records: list) -> Any:
 def run(args: argparse.Namespace, config: Config) -> int:
     from wamival.campaign.campaign_config import TRACKERS
     from wamival.campaign.store import STORE_FILENAME, load_store
+    from wamival.outputs import OutputPlan
     from wamival.report.html import write_report
     from wamival.validate.analysis import Q2_TOLERANCE, analyse
 
@@ -77,6 +82,9 @@ def run(args: argparse.Namespace, config: Config) -> int:
     if not store_path.exists() and not per_tracker:
         raise FileNotFoundError(f"no results store at {store_path}; give the --out directory of a campaign")
     out = Path(args.out) if args.out else (store_path.parent if store_path.exists() else target) / "report"
+    plan = OutputPlan("wamival report", force=args.force, inputs=[store_path, *per_tracker.values()])
+    plan.directory(out)
+    plan.check()
     confidence = config.validate.confidence if args.confidence is None else args.confidence
     if not 0 < confidence < 1:
         raise ValueError(f"--confidence must be in (0, 1), got {confidence}")
@@ -109,5 +117,6 @@ def run(args: argparse.Namespace, config: Config) -> int:
         from wamival.report.compare import write_comparison
 
         index = write_comparison(written, out)
+    plan.mark()
     print(f"report: {index.resolve()}")
     return 0

@@ -57,6 +57,26 @@ def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9]+", "-", text).strip("-").lower()
 
 
+_FILE_NAME = re.compile(r"[a-z0-9][a-z0-9_.-]{0,150}")
+
+
+def _file_name(name: str, suffix: str) -> str:
+    """``name`` when it is a plain file name of the report (lower-case letters, digits, ``_.-``, no
+    ``..``, ending in ``suffix``); a ``ValueError`` otherwise, so no store text ever leaves the
+    report directory."""
+    if not (_FILE_NAME.fullmatch(name) and ".." not in name and name.endswith(suffix)):
+        raise ValueError(f"report: refusing the file name {name!r}; file names are built from checked ids")
+    return name
+
+
+def _target_id(target: Any) -> int:
+    """A run's target as the integer vehicle id it must be (a store edited by hand may hold text)."""
+    if isinstance(target, bool) or not isinstance(target, (int, np.integer)):
+        raise ValueError(f"report: a run's target is {target!r}, not an integer vehicle id; the store was "
+                         "edited or damaged, rerun the campaign")
+    return int(target)
+
+
 def _setting_slug(setting: Setting) -> str:
     strategy, norm, eps = setting
     return _slug(f"{strategy}-{norm}-{eps:g}")
@@ -115,7 +135,7 @@ class _Page:
         self.parts.append(text)
 
     def figure(self, name: str, png: bytes, caption: str) -> str:
-        (self.out / name).write_bytes(png)
+        (self.out / _file_name(name, ".png")).write_bytes(png)
         self.images += 1
         data = base64.b64encode(png).decode("ascii")
         alt = html.escape(caption)
@@ -125,7 +145,7 @@ class _Page:
         )
 
     def csv(self, name: str, header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
-        (self.out / name).write_text(_csv(header, rows), encoding="utf-8")
+        (self.out / _file_name(name, ".csv")).write_text(_csv(header, rows), encoding="utf-8")
         return f'<p>Table as CSV: <a href="{html.escape(name)}">{html.escape(name)}</a></p>'
 
 
@@ -510,7 +530,7 @@ def _tracks(
             )
             page.add(
                 page.figure(
-                    f"tracks_{target}_{_setting_slug(setting)}.png",
+                    f"tracks_{_target_id(target)}_{_setting_slug(setting)}.png",
                     png,
                     f"target {target}, {setting_label(setting)}",
                 )

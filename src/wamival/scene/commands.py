@@ -7,6 +7,7 @@ import dataclasses
 from typing import Any
 
 from wamival.config import Config
+from wamival.options import integer
 
 __all__ = ["format_summary", "register", "run", "scene_config"]
 
@@ -25,13 +26,15 @@ def register(subparsers: Any) -> None:
     parser.add_argument("out_dir", metavar="OUT_DIR", help="directory to create")
     parser.add_argument("--preset", choices=("small", "default", "wpafb"),
                         help="frame size: small 1024x1024, default 2048x2048, wpafb 12000x10000")
-    parser.add_argument("--frames", type=int, metavar="N", help="number of frames")
-    parser.add_argument("--seed", type=int, metavar="S", help="random seed (same seed, same bytes)")
+    parser.add_argument("--frames", type=integer(low=1), metavar="N", help="number of frames")
+    parser.add_argument("--seed", type=integer(low=0), metavar="S",
+                        help="random seed (same seed, same bytes)")
     parser.add_argument("--camera", choices=("synthetic", "wpafb"),
                         help="camera motion: synthetic jitter, or the WPAFB motion of --homographies")
     parser.add_argument("--homographies", metavar="CSV",
                         help="recorded frame-to-frame homographies (CSV or MAT) for --camera wpafb")
-    parser.add_argument("--force", action="store_true", help="replace OUT_DIR if it exists")
+    parser.add_argument("--force", action="store_true",
+                        help="replace OUT_DIR if an earlier `wamival simulate` wrote it")
     parser.add_argument("--no-contact-sheet", action="store_true", help="do not write contact_sheet.png")
     parser.set_defaults(func=run)
 
@@ -60,14 +63,19 @@ def format_summary(summary: dict[str, Any]) -> str:
 
 
 def run(args: argparse.Namespace, config: Config) -> int:
+    from wamival.outputs import OutputPlan
     from wamival.scene.directory import write_scene
     from wamival.scene.synthetic import SyntheticScene
 
     cfg = scene_config(args, config)
+    plan = OutputPlan("wamival simulate", force=args.force, inputs=[cfg.homographies])
+    plan.directory(args.out_dir)
+    plan.check()
     scene = SyntheticScene.from_config(cfg, config.realism)
     h, w = scene.shape
     print(f"simulate: {cfg.preset} scene, {w}x{h} px, {len(scene)} frames, seed {cfg.seed}, "
           f"{cfg.camera} camera; building the world...", flush=True)
     summary = write_scene(scene, args.out_dir, force=args.force, contact_sheet=not args.no_contact_sheet)
+    plan.mark()
     print(format_summary(summary))
     return 0

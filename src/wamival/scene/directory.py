@@ -25,6 +25,7 @@ import cv2
 import numpy as np
 
 from wamival import __version__
+from wamival.errors import InputError, reading, require_file
 from wamival.io import atomic_directory, write_json_atomic
 from wamival.progress import progress_bar
 from wamival.scene.base import Scene
@@ -120,40 +121,96 @@ def write_scene(scene: Scene, out_dir: str | os.PathLike[str], *, force: bool = 
     return summary
 
 
+def read_scene_json(path: Path) -> dict[str, Any]:
+    """The parameters of a scene directory: a JSON object whose ``frames`` (an integer >= 1) and
+    ``shape`` ([H, W], integers >= 1) are checked when present; :class:`InputError` naming the file
+    and key otherwise."""
+    what = "the scene.json of `wamival simulate` (a JSON object)"
+    require_file(path, what)
+    with reading(path, what):
+        text = path.read_text(encoding="utf-8")
+    try:
+        meta = json.loads(text)
+    except (json.JSONDecodeError, RecursionError) as exc:
+        raise InputError(f"{path} is not valid JSON ({exc}); regenerate the scene") from None
+    if not isinstance(meta, dict):
+        raise InputError(f"{path} holds a JSON {type(meta).__name__}; give {what}")
+    frames = meta.get("frames")
+    if "frames" in meta and (isinstance(frames, bool) or not isinstance(frames, int) or frames < 1):
+        raise InputError(f"{path}: frames must be an integer >= 1 (the number of frame files), got "
+                         f"{frames!r}")
+    shape = meta.get("shape")
+    if shape is not None and not (
+        isinstance(shape, list) and len(shape) == 2
+        and all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in shape)
+    ):
+        raise InputError(f"{path}: shape must be [height, width] in pixels (two integers >= 1), got "
+                         f"{shape!r}")
+    return meta
+
+
+def check_homography_frames(homographies: Homographies, n_frames: int, source: str) -> None:
+    """Every frame 2..n_frames needs the homography from the frame before; none may map other frames.
+
+    Raises :class:`InputError` naming the frames without a homography and the rows for frames that
+    do not exist.
+    """
+    have = {int(f) for f in homographies.from_frames}
+    extra = sorted(f for f in have if not 1 <= f < n_frames)
+    if extra:
+        raise InputError(
+            f"{source}: rows map frame(s) {_ranges(extra)} to the next, beyond the last frame (the scene has "
+            f"frames 1..{n_frames}); remove those rows"
+        )
+    missing = [f + 1 for f in range(1, n_frames) if f not in have]
+    if missing:
+        raise InputError(
+            f"{source}: no homography into frame(s) {_ranges(missing)} (rows from_frame = f - 1, "
+            f"to_frame = f); a scene needs one for every frame 2..{n_frames}: add the rows or regenerate it"
+        )
+
+
+def _ranges(numbers: list[int]) -> str:
+    """``[1, 2, 3, 7]`` as ``"1..3, 7"`` (at most five runs, then ``...``)."""
+    runs: list[list[int]] = []
+    for n in numbers:
+        if runs and n == runs[-1][1] + 1:
+            runs[-1][1] = n
+        else:
+            runs.append([n, n])
+    text = [f"{a}" if a == b else f"{a}..{b}" for a, b in runs[:5]]
+    return ", ".join(text) + (", ..." if len(runs) > 5 else "")
+
+
 class DirectoryScene(Scene):
     """A scene read back from a directory written by :func:`write_scene`; frames load on demand."""
 
     def __init__(self, root: str | os.PathLike[str]) -> None:
         self.root = Path(root)
-        meta_path = self.root / "scene.json"
-        try:
-            self._meta = json.loads(meta_path.read_text(encoding="utf-8"))
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"{meta_path} is not valid JSON ({exc}); regenerate the scene") from None
+        self._meta = read_scene_json(self.root / "scene.json")
         frames_dir = self.root / "frames"
         if not frames_dir.is_dir():
             raise FileNotFoundError(f"{frames_dir} does not exist; a scene directory holds its frames there")
-        numbers = sorted(int(m.group(1)) for p in frames_dir.iterdir() if (m := _FRAME_RE.match(p.name)))
-        expected = int(self._meta.get("frames", len(numbers)))
-        missing = sorted(set(range(1, expected + 1)) - set(numbers))
-        if missing:
+        numbers = {int(m.group(1)) for p in frames_dir.iterdir() if (m := _FRAME_RE.match(p.name))}
+        expected = self._meta.get("frames", len(numbers))
+        present = sum(1 for i in numbers if 1 <= i <= expected)
+        if present < expected:
+            # counted before any list of expected frames is built: a huge "frames" costs nothing
+            first = min(set(range(1, present + 2)) - numbers)
             raise FileNotFoundError(
-                f"frame file {frame_path(self.root, missing[0])} is missing ({len(missing)} of {expected} "
-                "frames missing); restore it or regenerate the scene with `wamival simulate --force`"
+                f"frame file {frame_path(self.root, first)} is missing ({self.root / 'scene.json'} says "
+                f"{expected} frames, {frames_dir} holds {present} of them); restore the frames or regenerate "
+                "the scene with `wamival simulate --force`"
             )
         self._n = expected
         shape = self._meta.get("shape")
-        self._shape: tuple[int, int] | None = (int(shape[0]), int(shape[1])) if shape else None
+        self._shape: tuple[int, int] | None = (shape[0], shape[1]) if shape else None
         self._truth = read_ground_truth_csv(self.root / "ground_truth.csv", n_frames=self._n)
         hom_path = self.root / "homographies.csv"
         self._homographies: Homographies | None = None
-        if hom_path.is_file():
+        if hom_path.exists():
             hom = read_homographies_csv(hom_path)
-            if len(hom) and int(hom.from_frames.max()) >= self._n:
-                raise ValueError(
-                    f"{hom_path}: a row maps frame {int(hom.from_frames.max())}, but the scene has {self._n} "
-                    "frames; remove the rows beyond the last frame"
-                )
+            check_homography_frames(hom, self._n, str(hom_path))
             self._homographies = hom
 
     @property

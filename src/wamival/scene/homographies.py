@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from wamival.errors import InputError, require_file
 from wamival.geometry import check_homography
 from wamival.io import atomic_path, read_csv_table
 
@@ -64,21 +65,29 @@ def _validated(
     from_frames: list[int], to_frames: list[int], mats: list[np.ndarray], source: str
 ) -> Homographies:
     checked = []
+    seen: dict[int, int] = {}
     for i, (f, t, h) in enumerate(zip(from_frames, to_frames, mats, strict=True)):
         if t != f + 1:
-            raise ValueError(
+            raise InputError(
                 f"{source}: row {i + 1} maps frame {f} to {t}; rows must map a frame to the next one"
             )
+        if f < 1:
+            raise InputError(f"{source}: row {i + 1} maps frame {f} to {t}; frames are numbered from 1, so "
+                             "remove that row")
+        if f in seen:
+            raise InputError(f"{source}: rows {seen[f]} and {i + 1} both map frame {f} to {t}; remove one")
+        seen[f] = i + 1
         try:
             checked.append(check_homography(h, f"{source}: homography of row {i + 1} (frame {f} -> {t})"))
         except ValueError as exc:
-            raise ValueError(f"{exc}; fix or remove that row") from None
+            raise InputError(f"{exc}; fix or remove that row") from None
     arr = np.array(checked, dtype=np.float64).reshape(-1, 3, 3)
     return Homographies(np.asarray(from_frames, dtype=np.int64), arr)
 
 
 def read_homographies_csv(path: str | os.PathLike[str]) -> Homographies:
-    """Read a homography CSV; ``ValueError`` naming the file, the row and the fix on bad content."""
+    """Read a homography CSV; :class:`~wamival.errors.InputError` naming the file, the row and the fix on
+    bad content (``FileNotFoundError`` when it does not exist)."""
     path = Path(path)
     froms, tos, mats = [], [], []
     with read_csv_table(path, COLUMNS, what="homography file") as rows:
@@ -88,7 +97,7 @@ def read_homographies_csv(path: str | os.PathLike[str]) -> Homographies:
                 tos.append(int(row["to_frame"]))
                 mats.append(np.array([float(row[c]) for c in COLUMNS[2:]]).reshape(3, 3))
             except (TypeError, ValueError):
-                raise ValueError(f"{path}: line {lineno} is not a row of numbers: {row}") from None
+                raise InputError(f"{path}: line {lineno} is not a row of numbers: {row}") from None
     return _validated(froms, tos, mats, str(path))
 
 
@@ -110,15 +119,13 @@ def read_homographies_mat(path: str | os.PathLike[str], variable: str = "TransMa
     """
     import hdf5storage
 
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"homography file {path} does not exist")
+    path = require_file(path, f"a MATLAB v7.3 file holding the cell array {variable}")
     try:
         data = hdf5storage.loadmat(str(path), variable_names=[variable])
     except Exception as exc:  # h5py raises OSError, hdf5storage various types for a non-HDF5 file
-        raise ValueError(f"{path} is not a MATLAB v7.3 (HDF5) file: {exc}") from None
+        raise InputError(f"{path} is not a MATLAB v7.3 (HDF5) file: {exc}") from None
     if variable not in data:
-        raise ValueError(f"{path} has no variable {variable!r}")
+        raise InputError(f"{path} has no variable {variable!r}")
     cells = np.asarray(data[variable], dtype=object).reshape(-1)
     froms, mats = [], []
     for k, cell in enumerate(cells, start=1):
@@ -137,4 +144,4 @@ def read_homographies(path: str | os.PathLike[str]) -> Homographies:
         return read_homographies_csv(path)
     if suffix == ".mat":
         return read_homographies_mat(path)
-    raise ValueError(f"homography file {path}: unknown format {suffix!r}; give a .csv or .mat file")
+    raise InputError(f"homography file {path}: unknown format {suffix!r}; give a .csv or .mat file")

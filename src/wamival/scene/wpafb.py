@@ -50,6 +50,7 @@ from typing import Any, NoReturn
 import numpy as np
 
 from wamival.config import FRAME_RATE_HZ, WpafbConfig
+from wamival.errors import InputError, reading, require_file
 from wamival.io import atomic_path
 from wamival.scene.base import Scene
 from wamival.scene.homographies import Homographies, read_homographies
@@ -330,11 +331,9 @@ def read_wpafb_truth(
         Naming the file, the line and the fix: missing columns, malformed values, a row for a frame
         that does not exist, one vehicle twice in a frame.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"ground-truth file {path} does not exist")
-    if moving_threshold_px < 0:
-        raise ValueError(f"moving_threshold_px must be >= 0, got {moving_threshold_px}")
+    path = require_file(path, "a WPAFB ground-truth CSV (FRAME_NUMBER, id, X, Y)")
+    if not moving_threshold_px >= 0:
+        raise InputError(f"moving_threshold_px must be >= 0, got {moving_threshold_px}")
     frames, ids, xy = _parse_truth_rows(path, n_frames=n_frames, truth_offset=truth_offset)
     if homographies is not None:
         _check_coverage(homographies, n_frames, "the ground truth")
@@ -365,7 +364,7 @@ def _truth_columns(header: Sequence[str], path: Path) -> dict[str, int]:
         hint = ""
         if {"frame", "id", "x", "y"} <= set(names):
             hint = " (this looks like a wamival ground_truth.csv: open its directory with wamival.scene)"
-        raise ValueError(
+        raise InputError(
             f"ground-truth file {path}: missing column(s) {', '.join(missing)}; a WPAFB truth CSV needs "
             f"FRAME_NUMBER, id (or TRACK_ID), X and Y, found {', '.join(h.strip() for h in header) or 'none'}"
             + hint
@@ -377,14 +376,29 @@ def _parse_row(row: Sequence[str], col: dict[str, int]) -> tuple[int, int, float
     """One row's (FRAME_NUMBER, id, X, Y); ``ValueError`` saying what is wrong with it."""
     values = []
     for key in ("frame", "id"):
-        number = float(row[col[key]])
-        if not number.is_integer():
-            raise ValueError(f"{key if key == 'id' else 'FRAME_NUMBER'} {row[col[key]]!r} is not an integer")
-        values.append(int(number))
+        values.append(_exact_integer(row[col[key]], "id" if key == "id" else "FRAME_NUMBER"))
     x, y = float(row[col["x"]]), float(row[col["y"]])
     if not (np.isfinite(x) and np.isfinite(y)):
         raise ValueError("non-finite position")
     return values[0], values[1], x, y
+
+
+def _exact_integer(text: str, name: str) -> int:
+    """An integer cell read exactly: ``17`` or ``17.0``, never rounded through a float beyond 2^53."""
+    try:
+        value = int(text)
+    except ValueError:
+        number = float(text)
+        if not number.is_integer():
+            raise ValueError(f"{name} {text!r} is not an integer") from None
+        if abs(number) >= 2**53:
+            raise ValueError(f"{name} {text!r} is written as a float beyond 2^53, where floats skip "
+                             "integers; write it as an integer") from None
+        value = int(number)
+    limit = 2**53 if name == "FRAME_NUMBER" else 2**63  # frame numbers pass through float64 arrays
+    if not -limit <= value < limit:
+        raise ValueError(f"{name} {text!r} is out of range")
+    return value
 
 
 def _parse_truth_rows(
@@ -393,7 +407,8 @@ def _parse_truth_rows(
     """(converted frames, ids, xy) of every row, checked; vectorised, since real files have ~1e6 rows."""
     rows: list[list[str]] = []
     lines: list[int] = []
-    with path.open(newline="", encoding="utf-8-sig") as fh:
+    with reading(path, "a WPAFB ground-truth CSV (FRAME_NUMBER, id, X, Y)"), \
+            path.open(newline="", encoding="utf-8-sig") as fh:
         reader = csv.reader(fh)
         header = next(reader, [])
         col = _truth_columns(header, path)
@@ -408,33 +423,35 @@ def _parse_truth_rows(
             lines.append(reader.line_num)
     try:
         table = {key: np.array([r[i] for r in rows], dtype=np.float64).reshape(-1) for key, i in col.items()}
-        ok = all(np.array_equal(table[k], np.floor(table[k])) for k in ("frame", "id")) and all(
+        # ids exactly, as integers: a float64 cannot tell ids apart beyond 2^53
+        ids = np.array([r[col["id"]].strip() for r in rows], dtype=np.int64).reshape(-1)
+        ok = np.array_equal(table["frame"], np.floor(table["frame"])) and bool(
+            np.all(np.abs(table["frame"]) < 2**53)) and all(
             np.isfinite(table[k]).all() for k in ("x", "y")
         )
-    except ValueError:  # a value NumPy cannot parse
+    except (ValueError, OverflowError):  # a value NumPy cannot parse, or an id written as a float
         ok = False
     if not ok:
-        parsed = _parse_rows_one_by_one(path, rows, lines, col)
+        parsed, ids = _parse_rows_one_by_one(path, rows, lines, col)
         table = {key: parsed[:, j] for j, key in enumerate(("frame", "id", "x", "y"))}
     truth_frames = table["frame"].astype(np.int64)
     frames = truth_frames - truth_offset
     outside = np.flatnonzero((frames < 1) | (frames > n_frames))
     if outside.size:
         k = outside[0]
-        raise ValueError(
+        raise InputError(
             f"ground-truth file {path}: line {lines[k]} is for FRAME_NUMBER {truth_frames[k]}, i.e. "
             f"converted frame {frames[k]} (offset {truth_offset}), which does not exist (frames "
             f"1..{n_frames}, FRAME_NUMBER {1 + truth_offset}..{n_frames + truth_offset}); "
             "convert that frame, trim the file, or give the right truth_offset"
         )
-    ids = table["id"].astype(np.int64)
     order = np.lexsort((ids, frames))  # stable: repeats stay in file order
     repeat = (frames[order][1:] == frames[order][:-1]) & (ids[order][1:] == ids[order][:-1])
     if repeat.any():
         hits = np.flatnonzero(repeat)
         k = hits[np.argmin(order[hits + 1])]  # the repeat that comes first in the file
         first, again = order[k], order[k + 1]
-        raise ValueError(
+        raise InputError(
             f"ground-truth file {path}: line {lines[again]} repeats vehicle {ids[again]} in FRAME_NUMBER "
             f"{truth_frames[again]} (first on line {lines[first]}); remove one of them"
         )
@@ -443,19 +460,21 @@ def _parse_truth_rows(
 
 def _parse_rows_one_by_one(
     path: Path, rows: list[list[str]], lines: list[int], col: dict[str, int]
-) -> np.ndarray:
-    """(N, 4) FRAME_NUMBER, id, X, Y row by row, raising for the first bad row (the slow path)."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 4) FRAME_NUMBER, id, X, Y and the (N,) exact int64 ids, row by row, raising for the first bad
+    row (the slow path)."""
     parsed = []
     for row, lineno in zip(rows, lines, strict=True):
         try:
             parsed.append(_parse_row(row, col))
         except ValueError as exc:
             _malformed(path, lineno, row, str(exc))
-    return np.array(parsed, dtype=np.float64).reshape(-1, 4)
+    ids = np.array([p[1] for p in parsed], dtype=np.int64)
+    return np.array(parsed, dtype=np.float64).reshape(-1, 4), ids
 
 
 def _malformed(path: Path, lineno: int, row: Sequence[str], reason: str) -> NoReturn:
-    raise ValueError(
+    raise InputError(
         f"ground-truth file {path}: line {lineno} is malformed ({reason}): {','.join(row)}; "
         "fix or remove that line"
     )

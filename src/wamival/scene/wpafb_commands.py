@@ -6,6 +6,7 @@ import argparse
 from typing import Any
 
 from wamival.config import Config
+from wamival.options import number
 
 __all__ = ["register", "run", "summary_lines"]
 
@@ -27,7 +28,7 @@ def register(subparsers: Any) -> None:
                         help="the homography CSV or MAT file (default: found in DIR)")
     parser.add_argument("--truth-offset", type=int, metavar="K",
                         help="FRAME_NUMBER - K is the frame number (default 99: frame 1 is truth frame 100)")
-    parser.add_argument("--moving-threshold-px", type=float, metavar="PX",
+    parser.add_argument("--moving-threshold-px", type=number(low=0), metavar="PX",
                         help="displacement per frame from which a vehicle is moving (default 1.6 = 0.8 m)")
     parser.add_argument("--decode", action="store_true",
                         help="also decode every frame (slow on real 12000x10000 frames)")

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from wamival.config import Config
+from wamival.options import integer, number
 
 __all__ = ["parse_point", "read_detection_stream", "register", "run", "run_evaluate"]
 
@@ -37,8 +38,9 @@ def register(subparsers: Any) -> None:
     start.add_argument("--target-id", type=int, metavar="ID", help="start on this ground-truth vehicle")
     start.add_argument("--start", metavar="X,Y", help="start point in pixels of the start frame")
     start.add_argument("--all", action="store_true", help="every confirmed track (--tracker multi)")
-    parser.add_argument("--frame", type=int, required=True, metavar="F", help="start frame (1-based)")
-    parser.add_argument("--steps", type=int, metavar="N",
+    parser.add_argument("--frame", type=integer(low=1), required=True, metavar="F",
+                        help="start frame (1-based)")
+    parser.add_argument("--steps", type=integer(low=1), metavar="N",
                         help="at most N steps (default: track.max_steps, 30)")
     parser.add_argument("--tracker", choices=("paper", "multi"),
                         help="the tracker (default: track.tracker, paper)")
@@ -51,6 +53,8 @@ def register(subparsers: Any) -> None:
                         "user's pair as module:function (default: the package's)")
     parser.add_argument("--out", required=True, metavar="CSV", help="output track CSV")
     parser.add_argument("--plot", metavar="PNG", help="also draw the track over the start frame")
+    parser.add_argument("--force", action="store_true",
+                        help="replace --out (and --plot) if an earlier `wamival track` wrote them")
     parser.set_defaults(func=run)
 
     evaluate = subparsers.add_parser(
@@ -65,9 +69,10 @@ def register(subparsers: Any) -> None:
     )
     evaluate.add_argument("scene_dir", metavar="SCENE_DIR", help="scene directory (ground truth)")
     evaluate.add_argument("tracks", metavar="TRACKS_CSV", help="tracks file")
-    evaluate.add_argument("--max-distance", type=float, metavar="PX",
+    evaluate.add_argument("--max-distance", type=number(low=0, low_open=True), metavar="PX",
                           help="match distance and GOSPA/OSPA cut-off (default: validate.same_location_px)")
-    evaluate.add_argument("--ospa-p", type=float, default=1.0, metavar="P", help="GOSPA/OSPA order p (1)")
+    evaluate.add_argument("--ospa-p", type=number(low=1), default=1.0, metavar="P",
+                          help="GOSPA/OSPA order p (1)")
     evaluate.add_argument("--json", action="store_true", help="print the figures as one JSON object")
     evaluate.set_defaults(func=run_evaluate)
 
@@ -183,6 +188,7 @@ def read_detection_stream(detections: str, homographies: str | None) -> list[Any
 
 
 def run(args: argparse.Namespace, config: Config) -> int:
+    from wamival.outputs import OutputPlan
     from wamival.track.evaluate import evaluate_track
     from wamival.track.track_io import write_track_csv
     from wamival.track.tracker import check_start_point, run_tracker, start_from_truth
@@ -191,9 +197,13 @@ def run(args: argparse.Namespace, config: Config) -> int:
     if args.tracker is not None:
         track_config = dataclasses.replace(track_config, tracker=args.tracker)
     if args.steps is not None:
-        if args.steps < 1:
-            raise ValueError(f"--steps must be >= 1, got {args.steps}")
         track_config = dataclasses.replace(track_config, max_steps=args.steps)
+    plan = OutputPlan("wamival track", force=args.force,
+                      inputs=[args.scene_dir, args.detections, args.homographies, args.models])
+    plan.file(args.out)
+    if args.plot:
+        plan.file(args.plot)
+    plan.check()
     if args.all and track_config.tracker != "multi":
         raise ValueError("--all writes every track of the multi-target tracker; add --tracker multi")
     if args.homographies and not args.detections:
@@ -249,6 +259,7 @@ def run(args: argparse.Namespace, config: Config) -> int:
 
             n = write_tracks_csv(args.out, result, first_frame=args.frame, last_frame=last)
             print(f"wrote {args.out}: {n} confirmed tracks on frames {args.frame}..{last}", file=sys.stderr)
+            plan.mark()
             return 0
         holder = result.holder(start_xy, args.frame, max_distance=track_config.hold_distance_px)
         if holder is None:
@@ -284,6 +295,7 @@ def run(args: argparse.Namespace, config: Config) -> int:
     if args.plot:
         _plot(args, scene, start_frame.image, track, detections, truths)
         print(f"wrote {args.plot}", file=sys.stderr)
+    plan.mark()
     return 0
 
 

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from wamival.errors import InputError
 from wamival.io import atomic_path, read_csv_table
 from wamival.track.multi import MultiTrackResult
 
@@ -96,11 +97,13 @@ def read_tracks_csv(path: str | os.PathLike[str]) -> TrackRows:
     ------
     FileNotFoundError
         When the file does not exist.
-    ValueError
-        On a missing column, a malformed row, a track listed twice on one frame, or frames out of order.
+    InputError
+        On a missing column, a malformed row, a track listed twice on one frame, or frames out of order,
+        naming the file and the line.
     """
     path = Path(path)
     frames, ids, xy = [], [], []
+    seen: dict[tuple[int, int], int] = {}
     with read_csv_table(
         path,
         REQUIRED,
@@ -113,28 +116,29 @@ def read_tracks_csv(path: str | os.PathLike[str]) -> TrackRows:
                 frame, tid = int(row["frame"] or ""), int(row["track_id"] or "")
                 x, y = float(row["x"] or ""), float(row["y"] or "")
             except (TypeError, ValueError):
-                raise ValueError(
+                raise InputError(
                     f"{path}: line {lineno} is malformed (frame, track_id integers; x, y numbers): {row}"
                 ) from None
             if not (np.isfinite(x) and np.isfinite(y)):
-                raise ValueError(f"{path}: line {lineno} has a non-finite x or y: {row}")
+                raise InputError(f"{path}: line {lineno} has a non-finite x or y: {row}")
+            if not (1 <= frame < 2**62 and -(2**63) <= tid < 2**63):
+                raise InputError(f"{path}: line {lineno}: frame must be >= 1 and track_id a 64-bit integer: "
+                                 f"{row}")
             if frames and frame < frames[-1]:
-                raise ValueError(
+                raise InputError(
                     f"{path}: line {lineno} is frame {frame} after frame {frames[-1]}; frames out of order, "
                     "sort the rows by frame"
                 )
+            if (frame, tid) in seen:  # pairs, not an arithmetic key that large ids would overflow
+                raise InputError(
+                    f"{path}: track {tid} has two rows on frame {frame} (lines {seen[frame, tid]} and "
+                    f"{lineno}); keep one row per track per frame"
+                )
+            seen[frame, tid] = lineno
             frames.append(frame)
             ids.append(tid)
             xy.append((x, y))
     if not frames:
-        raise ValueError(f"{path}: no rows; the tracks file is empty")
+        raise InputError(f"{path}: no rows; the tracks file is empty")
     out = TrackRows(np.array(frames, np.int64), np.array(ids, np.int64), np.array(xy, np.float64))
-    keys = out.frame * (out.track_id.max() + 1) + out.track_id
-    if len(np.unique(keys)) != len(keys):
-        dup = np.flatnonzero(np.bincount(np.unique(keys, return_inverse=True)[1]) > 1)[0]
-        first = int(np.flatnonzero(np.unique(keys, return_inverse=True)[1] == dup)[0])
-        raise ValueError(
-            f"{path}: track {out.track_id[first]} has two rows on frame {out.frame[first]}; keep one row per "
-            "track per frame"
-        )
     return out

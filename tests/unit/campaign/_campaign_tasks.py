@@ -60,6 +60,22 @@ def slow_synthetic_run(key: RunKey) -> RunRecord:
     return synthetic_run(key)
 
 
+def dying_run(marker_dir: str, key: RunKey) -> RunRecord:
+    """:func:`synthetic_run`, except that the first worker to reach Test(4,1) of target 2 is killed
+    (SIGKILL, as by the OOM killer) before it answers; a marker file makes it happen only once. With
+    ``marker_dir`` "always", every worker that reaches that run is killed."""
+    import signal
+    from pathlib import Path
+
+    if key.target == 2 and key.s == 4 and key.k == 1:
+        marker = Path(marker_dir) / "killed"
+        if marker_dir == "always" or not marker.exists():
+            if marker_dir != "always":
+                marker.write_text(str(os.getpid()))
+            os.kill(os.getpid(), signal.SIGKILL)
+    return synthetic_run(key)
+
+
 def campaign(path: str, workers: int, resume: bool) -> None:
     with open_store(path, CONFIG, resume=resume) as store:
         run_into_store(store, grid(), slow_synthetic_run, key_of=lambda k: k, executor=LocalExecutor(workers),

@@ -2,6 +2,7 @@ import base64
 import csv
 import dataclasses
 import re
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -72,7 +73,7 @@ def test_report_command_writes_page_figures_and_tables(campaign_dir, capsys):
 
 
 @pytest.mark.slow
-def test_report_replaces_the_old_one_only_when_complete(campaign_dir, monkeypatch):
+def test_report_replaces_the_old_one_only_when_complete(campaign_dir, monkeypatch, capsys):
     out = campaign_dir / "rep"
     assert main(["report", str(campaign_dir / STORE_FILENAME), "--out", str(out)]) == 0
     before = (out / "index.html").read_text(encoding="utf-8")
@@ -81,8 +82,15 @@ def test_report_replaces_the_old_one_only_when_complete(campaign_dir, monkeypatc
         raise RuntimeError("disk full")
 
     monkeypatch.setattr(plots, "coverage_png", broken)
-    with pytest.raises(RuntimeError, match="disk full"):
-        main(["report", str(campaign_dir), "--out", str(out)])
+    assert main(["report", str(campaign_dir), "--out", str(out)]) == 2
+    assert "already exists" in capsys.readouterr().err
+    # an unexpected error is one line naming a written traceback file (exit 3), the old report intact
+    assert main(["report", str(campaign_dir), "--out", str(out), "--force"]) == 3
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "internal error: RuntimeError: disk full" in err[0]
+    traceback_file = Path(err[0].split("traceback in ")[1].split(";")[0])
+    assert "coverage_png" in traceback_file.read_text(encoding="utf-8")
+    traceback_file.unlink()
     assert (out / "index.html").read_text(encoding="utf-8") == before
     assert sorted(p.name for p in out.parent.iterdir() if p.name.startswith(".")) == []
 

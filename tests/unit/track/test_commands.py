@@ -78,7 +78,7 @@ def test_track_from_a_point_and_config_override(scene_dir, tmp_path):
         (["--start", "5000,10", "--frame", "2"], "outside the frame"),
         (["--start", "5;10", "--frame", "2"], "not of the form X,Y"),
         (["--start", "5,10", "--frame", "99"], "--frame 99 does not exist"),
-        (["--start", "5,10", "--frame", "2", "--steps", "0"], "--steps must be >= 1"),
+        (["--start", "5,10", "--frame", "2", "--steps", "0"], "--steps must be an integer >= 1"),
     ],
 )
 def test_bad_input_is_one_clear_line(scene_dir, tmp_path, capsys, extra, message):
