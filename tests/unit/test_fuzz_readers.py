@@ -270,8 +270,8 @@ def test_ids_beyond_2_53_stay_distinct(tmp_path: Path) -> None:
 # ---------------------------------------------------------------------------------------------- TOML
 
 TOML_KEYS = ["scene.frames", "scene.seed", "track.sigma_q", "track.initial_std", "cnn.threads",
-             "validate.epsilon", "validate.starts", "validate.report_tests", "refine.dr_threshold",
-             "dnntest.input_range", "wpafb.moving_threshold_px", "nosuch.key", "track.nosuch"]
+             "validate.attack_budget", "validate.epsilon", "validate.starts", "validate.report_tests",
+             "refine.dr_threshold", "dnntest.input_range", "wpafb.moving_threshold_px", "nosuch.key", "track.nosuch"]
 TOML_VALUES = ["nan", "inf", "-inf", "-1", "0", "1e400", "1" + "0" * 400, "3", "2.5", '"abc"', "true",
                "[1, 2]", "[[1, 2], [3, 4]]", "[nan, 1]", "{a = 1}", "[]", '"\udcff"', "0x7fffffffffffffff",
                "[" * 60 + "]" * 60, "1979-05-27"]
@@ -297,7 +297,8 @@ def test_config_toml(scratch: Path, content: bytes) -> None:
     config = check_reader(scratch / "config.toml", content, Config.from_toml)
     if config is not None:
         assert isinstance(config, Config)
-        assert np.all(np.isfinite([config.track.sigma_q, config.validate.epsilon, *config.track.initial_std]))
+        values = [config.track.sigma_q, config.validate.attack_budget, *config.track.initial_std]
+        assert np.all(np.isfinite(values))
 
 
 # ---------------------------------------------------------------------------------------------- JSON
