@@ -271,7 +271,8 @@ def test_ids_beyond_2_53_stay_distinct(tmp_path: Path) -> None:
 
 TOML_KEYS = ["scene.frames", "scene.seed", "track.sigma_q", "track.initial_std", "cnn.threads",
              "validate.attack_budget", "validate.epsilon", "validate.starts", "validate.report_tests",
-             "refine.dr_threshold", "dnntest.input_range", "wpafb.moving_threshold_px", "nosuch.key", "track.nosuch"]
+             "refine.dr_threshold", "dnntest.input_range", "wpafb.moving_threshold_px", "nosuch.key",
+             "track.nosuch"]
 TOML_VALUES = ["nan", "inf", "-inf", "-1", "0", "1e400", "1" + "0" * 400, "3", "2.5", '"abc"', "true",
                "[1, 2]", "[[1, 2], [3, 4]]", "[nan, 1]", "{a = 1}", "[]", '"\udcff"', "0x7fffffffffffffff",
                "[" * 60 + "]" * 60, "1979-05-27"]
