@@ -235,6 +235,14 @@ class TrackConfig:
     confirm_hits: int = 3
     confirm_window: int = 4
     delete_misses: int = 4
+    # The multi-target tracker's own noise (the paper tracker keeps sigma_q / sigma_r) and association
+    # cost: "likelihood" (d^2 + ln|S| against the clutter density, Stone Soup's PDAHypothesiser under
+    # GNN) or "distance" (the bare Mahalanobis distance, a miss costs multi_gate).
+    multi_sigma_q: float = 3.0
+    multi_sigma_r: float = 5.0
+    multi_cost: str = "distance"
+    prob_detect: float = 0.9
+    clutter_per_mpx: float = 50.0
     hold_distance_px: float = 10.0
     warmup_frames: int = 5
 
@@ -247,6 +255,13 @@ class TrackConfig:
         _require(self.confirm_window >= self.confirm_hits, "track.confirm_window",
                  "(N of M-of-N) must be >= track.confirm_hits")
         _require(self.delete_misses >= 1, "track.delete_misses", "must be >= 1 (consecutive missed frames)")
+        _require(self.multi_sigma_q > 0, "track.multi_sigma_q", "must be > 0 (px/frame^2)")
+        _require(self.multi_sigma_r > 0, "track.multi_sigma_r", "must be > 0 (px)")
+        _require(self.multi_cost in ("likelihood", "distance"), "track.multi_cost",
+                 "must be likelihood or distance")
+        _require(0 < self.prob_detect < 1, "track.prob_detect", "must be in (0, 1)")
+        _require(self.clutter_per_mpx > 0, "track.clutter_per_mpx",
+                 "must be > 0 (false and new-target detections per megapixel per frame)")
         _require(self.hold_distance_px > 0, "track.hold_distance_px", "must be > 0")
         _require(self.warmup_frames >= 0, "track.warmup_frames",
                  "must be >= 0 (frames the multi-target tracker runs before a campaign's start frame)")

@@ -192,12 +192,14 @@ def gate_pairs(
 
 
 def assign(
-    rows: np.ndarray, cols: np.ndarray, distance: np.ndarray, *, n_tracks: int, n_detections: int, gate: float
+    rows: np.ndarray, cols: np.ndarray, distance: np.ndarray, *, n_tracks: int, n_detections: int,
+    gate: float | np.ndarray,
 ) -> np.ndarray:
     """Global nearest neighbour: the assignment of least total cost over the gated pairs.
 
-    A pair costs its distance, an unassigned track costs ``gate`` (as Stone Soup's
-    ``GNNWith2DAssignment`` over a ``DistanceHypothesiser`` with ``missed_distance = gate``).
+    A pair costs ``distance`` (any real cost), an unassigned track costs ``gate`` (one value, or one per
+    track): as Stone Soup's ``GNNWith2DAssignment`` over a ``DistanceHypothesiser`` with
+    ``missed_distance = gate``, or, with the costs of :func:`likelihood_costs`, over a ``PDAHypothesiser``.
 
     Solved exactly as one sparse minimum-weight perfect matching
     (:func:`scipy.sparse.csgraph.min_weight_full_bipartite_matching`) of the usual augmented graph:
@@ -216,10 +218,13 @@ def assign(
     if len(rows) == 0:
         return out
     t, d = n_tracks, n_detections
-    # a sparse graph drops explicit zeros: shift every edge by 1 (a perfect matching has t + d edges)
+    miss = np.broadcast_to(np.asarray(gate, np.float64), (t,))
+    # every track row holds one edge of a perfect matching: shifting all its edges by one constant keeps
+    # the optimum, so make them >= 1 (a sparse graph drops explicit zeros; the stand-ins' edges are 1)
+    shift = 1.0 - min(float(distance.min()), float(miss.min()), 0.0)
     edge_rows = np.concatenate([rows, np.arange(t), t + np.arange(d), t + cols])
     edge_cols = np.concatenate([cols, d + np.arange(t), np.arange(d), d + rows])
-    weight = np.concatenate([distance, np.full(t, gate), np.zeros(d), np.zeros(len(rows))]) + 1.0
+    weight = np.concatenate([distance + shift, miss + shift, np.ones(d), np.ones(len(rows))])
     graph = csr_matrix((weight, (edge_rows, edge_cols)), shape=(t + d, t + d))
     row_of, col_of = min_weight_full_bipartite_matching(graph)
     match = np.empty(t + d, np.int64)
@@ -230,21 +235,51 @@ def assign(
     return out
 
 
+def likelihood_costs(
+    rows: np.ndarray, distance: np.ndarray, pred_cov: np.ndarray, *, R: np.ndarray, gate: float,
+    prob_detect: float, clutter_density: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The costs -2 ln(likelihood) of the gated pairs and of a miss, per track (``multi_cost = "likelihood"``).
+
+    Pair (i, j): ``d_ij^2 + ln|S_i| + 2 ln(2 pi) - 2 ln(P_D / lambda)``, i.e. -2 ln of
+    ``P_D N(z_j; H x_i, S_i) / lambda``, the likelihood ratio of j being track i's detection against its
+    being clutter or a new target (density ``lambda`` per px^2). A miss: ``-2 ln(1 - P_D P_G)`` with
+    ``P_G = 1 - exp(-gate^2 / 2)`` the probability that a detection of the track falls in its gate. The
+    assignment of least total cost is the one of greatest likelihood; a track whose prediction is
+    uncertain (large ``|S|``, e.g. coasting) takes only a detection nearer in Mahalanobis terms. These are
+    the probabilities of Stone Soup's ``PDAHypothesiser`` (``prob_gate = P_G``) as ``GNNWith2DAssignment``
+    weighs them.
+
+    Returns
+    -------
+    pair_cost : ndarray of shape (P,)
+    miss_cost : ndarray of shape (K,)
+        K = ``len(pred_cov)``.
+    """
+    s = innovation_covariances(pred_cov, R=R)
+    log_det = np.log(s[:, 0, 0] * s[:, 1, 1] - s[:, 0, 1] * s[:, 1, 0])
+    pair = distance**2 + log_det[rows] + 2 * np.log(2 * np.pi) - 2 * np.log(prob_detect / clutter_density)
+    prob_gate = -np.expm1(-0.5 * gate**2)
+    miss = np.full(len(pred_cov), -2 * np.log1p(-prob_detect * prob_gate))
+    return pair, miss
+
+
 class MultiTargetTracker:
     """The multi-target tracker; :meth:`step` takes one frame's detections after another.
 
     Parameters
     ----------
     config : TrackConfig, optional
-        ``sigma_q``, ``sigma_r``, ``carry_velocity``, ``trace_limit`` as the paper tracker; the
-        ``multi_gate``, ``init_velocity_std``, ``confirm_hits``, ``confirm_window`` and
-        ``delete_misses`` keys of the multi-target tracker (module docstring).
+        ``carry_velocity``, ``trace_limit`` as the paper tracker; the ``multi_sigma_q``,
+        ``multi_sigma_r`` (its own process and measurement noise), ``multi_gate``, ``multi_cost``,
+        ``prob_detect``, ``clutter_per_mpx``, ``init_velocity_std``, ``confirm_hits``,
+        ``confirm_window`` and ``delete_misses`` keys of the multi-target tracker (module docstring).
     """
 
     def __init__(self, config: TrackConfig | None = None) -> None:
         self.config = config or TrackConfig()
-        self.F, self.Q = constant_velocity_model(1.0, self.config.sigma_q)
-        _, self.R = measurement_model(self.config.sigma_r)
+        self.F, self.Q = constant_velocity_model(1.0, self.config.multi_sigma_q)
+        _, self.R = measurement_model(self.config.multi_sigma_r)
         self._state = _State()
 
     def snapshot(self) -> _State:
@@ -301,7 +336,13 @@ class MultiTargetTracker:
                                        tree=tree)
             ok = free[cols]
             rows, cols, d = rows[ok], cols[ok], d[ok]
-            got = assign(rows, cols, d, n_tracks=len(idx), n_detections=n_det, gate=cfg.multi_gate)
+            if cfg.multi_cost == "likelihood":
+                cost, miss = likelihood_costs(rows, d, pred_cov[idx], R=self.R, gate=cfg.multi_gate,
+                                              prob_detect=cfg.prob_detect,
+                                              clutter_density=cfg.clutter_per_mpx * 1e-6)
+            else:
+                cost, miss = d, cfg.multi_gate
+            got = assign(rows, cols, cost, n_tracks=len(idx), n_detections=n_det, gate=miss)
             hit = got >= 0
             assigned[idx[hit]] = got[hit]
             free[got[hit]] = False

@@ -10,6 +10,13 @@ has no M-of-N deleter, so that one rule is written here in its ``Deleter`` inter
 camera-motion carry: the feeder carries every track's last state (ours, tested in test_kalman.py)
 before it hands the tracker the next frame. Stone Soup orders the state [x, vx, y, vy].
 
+With ``multi_cost = "likelihood"`` the hypothesiser's measure is -2 ln of the likelihood ratio
+``P_D N(z; z_pred, S) / lambda`` (scipy's multivariate normal density, in Stone Soup's ``Measure``
+interface, infinite beyond the gate) and ``missed_distance = -2 ln(1 - P_D P_G)`` with ``P_G`` the
+chi-square probability of the gate: the weights of a ``PDAHypothesiser`` minimised in sum of logs (Stone
+Soup's ``GNNWith2DAssignment`` over probability hypotheses maximises their plain sum, not their product,
+so it is not the reference here).
+
 Every frame, the live tracks of both (confirmed and tentative, matched by the detection each was born
 from) must agree: states and covariances to 1e-6 (px), assigned detections and statuses exactly.
 """
@@ -32,7 +39,8 @@ from stonesoup.deleter.multi import CompositeDeleter  # noqa: E402
 from stonesoup.deleter.time import UpdateTimeStepsDeleter  # noqa: E402
 from stonesoup.hypothesiser.distance import DistanceHypothesiser  # noqa: E402
 from stonesoup.initiator.simple import MultiMeasurementInitiator  # noqa: E402
-from stonesoup.measures import Mahalanobis  # noqa: E402
+from scipy.stats import chi2, multivariate_normal  # noqa: E402
+from stonesoup.measures import Mahalanobis, Measure, SquaredMahalanobis  # noqa: E402
 from stonesoup.models.measurement.linear import LinearGaussian  # noqa: E402
 from stonesoup.models.transition.linear import (  # noqa: E402
     CombinedLinearGaussianTransitionModel,
@@ -65,6 +73,22 @@ class _MissedMoreThan(Deleter):
 
     def check_for_deletion(self, track, **kwargs):
         return sum(not (isinstance(s, Update) and s.hypothesis) for s in track) > self.limit
+
+
+class _NegLogLikelihoodRatio(Measure):
+    """-2 ln(P_D N(z; z_pred, S) / lambda) of a measurement prediction and a detection; inf beyond the gate."""
+
+    gate: float = Property(doc="Mahalanobis gate")
+    prob_detect: float = Property(doc="P_D")
+    clutter_density: float = Property(doc="lambda, per px^2")
+
+    def __call__(self, state1, state2):
+        if SquaredMahalanobis()(state1, state2) >= self.gate**2:
+            return np.inf
+        z = np.asarray(state2.state_vector, np.float64).ravel()
+        log_pdf = multivariate_normal.logpdf(z, np.asarray(state1.state_vector, np.float64).ravel(),
+                                             np.asarray(state1.covar, np.float64))
+        return -2.0 * (log_pdf + np.log(self.prob_detect) - np.log(self.clutter_density))
 
 
 class _CarryingFeeder:
@@ -102,16 +126,21 @@ def _stone_soup(frames: list[FrameDetections], config: TrackConfig, on_frame=Non
 
     ``on_frame(frame)``, when given, is called as each frame is done (bench/mtt_speed.py times it).
     """
-    q = config.sigma_q**2
+    q = config.multi_sigma_q**2
     transition = CombinedLinearGaussianTransitionModel([ConstantVelocity(q), ConstantVelocity(q)])
-    measurement = LinearGaussian(ndim_state=4, mapping=(0, 2), noise_covar=config.sigma_r**2 * np.eye(2))
+    measurement = LinearGaussian(ndim_state=4, mapping=(0, 2),
+                                 noise_covar=config.multi_sigma_r**2 * np.eye(2))
     predictor = KalmanPredictor(transition)
     updater = KalmanUpdater(measurement, use_joseph_cov=True, force_symmetric_covariance=True)
+    if config.multi_cost == "likelihood":
+        measure = _NegLogLikelihoodRatio(gate=config.multi_gate, prob_detect=config.prob_detect,
+                                         clutter_density=config.clutter_per_mpx * 1e-6)
+        missed = -2.0 * np.log(1.0 - config.prob_detect * chi2.cdf(config.multi_gate**2, df=2))
+    else:
+        measure, missed = Mahalanobis(), config.multi_gate
 
     def gnn():
-        return GNNWith2DAssignment(
-            DistanceHypothesiser(predictor, updater, Mahalanobis(), missed_distance=config.multi_gate)
-        )
+        return GNNWith2DAssignment(DistanceHypothesiser(predictor, updater, measure, missed_distance=missed))
 
     v2 = config.init_velocity_std**2
     initiator = MultiMeasurementInitiator(
@@ -215,22 +244,35 @@ def _compare(frames: list[FrameDetections], config: TrackConfig) -> tuple[int, i
 
 @pytest.mark.parametrize("seed", range(4))
 @pytest.mark.parametrize("camera", [False, True])
-def test_same_tracks_as_stone_soup(seed, camera):
+@pytest.mark.parametrize("cost", ["distance", "likelihood"])
+def test_same_tracks_as_stone_soup(seed, camera, cost):
     rng = np.random.default_rng(seed)
     frames = _scene(rng, n_frames=25, n_targets=8, clutter=4, miss=0.2, camera=camera)
-    config = TrackConfig(tracker="multi")
+    config = TrackConfig(tracker="multi", multi_cost=cost)
     n_states, n_confirmed = _compare(frames, config)
     assert n_confirmed > 100  # the comparison covered confirmed tracks, not only clutter
 
 
+def test_the_likelihood_cost_is_not_the_distance_cost():
+    """The likelihood check above is not the distance check again: on a scene with uncertain tracks
+    (high process noise, dense clutter) the two costs assign differently."""
+    frames = _scene(np.random.default_rng(5), n_frames=25, n_targets=8, clutter=12, miss=0.3, camera=True)
+    base = {"tracker": "multi", "multi_sigma_q": 6.0, "multi_gate": 3.0, "clutter_per_mpx": 400.0}
+    runs = [_ours(frames, TrackConfig(**base, multi_cost=c)) for c in ("distance", "likelihood")]
+    assigned = [{(f, k): v[2] for f, frame in enumerate(run) for k, v in frame.items()} for run in runs]
+    assert assigned[0] != assigned[1]
+    _compare(frames, TrackConfig(**base, multi_cost="likelihood"))
+
+
 @pytest.mark.parametrize("carry_velocity", [True, False])
-def test_same_tracks_other_parameters(carry_velocity):
+@pytest.mark.parametrize("cost", ["distance", "likelihood"])
+def test_same_tracks_other_parameters(carry_velocity, cost):
     """Other M-of-N, deletion, gate, prior and noise values, and the paper's velocity carry."""
     rng = np.random.default_rng(11)
     frames = _scene(rng, n_frames=30, n_targets=10, clutter=6, miss=0.3, camera=True)
     config = TrackConfig(tracker="multi", confirm_hits=2, confirm_window=3, delete_misses=2, multi_gate=2.5,
-                         init_velocity_std=10.0, sigma_q=4.0, sigma_r=3.0, carry_velocity=carry_velocity,
-                         initial_std=(5.0, 5.0, 5.0, 5.0), trace_limit=TRACE_LIMIT)
+                         init_velocity_std=10.0, multi_sigma_q=4.0, multi_sigma_r=3.0, carry_velocity=carry_velocity,
+                         multi_cost=cost, prob_detect=0.8, clutter_per_mpx=40.0, initial_std=(5.0, 5.0, 5.0, 5.0), trace_limit=TRACE_LIMIT)
     _, n_confirmed = _compare(frames, config)
     assert n_confirmed > 50
     # both deletion rules of confirmed tracks were exercised
