@@ -9,7 +9,13 @@ The filter, the camera-motion carry, the gate and the Joseph-form update are the
    is the Mahalanobis distance ``d_ij`` under the innovation covariance ``S_i = H P_i H^T + R``; a pair
    is allowed when ``d_ij < track.multi_gate``, and leaving a track unassigned costs the gate. The
    assignment minimising the total cost is found exactly, as one sparse minimum-weight matching over the
-   gated pairs only (:func:`assign`), so that a neighbour is claimed by its own track.
+   gated pairs only (:func:`assign`), so that a neighbour is claimed by its own track. With
+   ``track.multi_cost = "likelihood"`` a gated pair costs ``d_ij^2 + ln|S_i|`` plus a constant of
+   ``track.prob_detect`` and the density of clutter and new targets ``track.clutter_per_mpx``, and a miss
+   ``-2 ln(1 - P_D P_G)`` (:func:`likelihood_costs`): the most likely assignment, in which a track whose
+   prediction is uncertain (coasting, manoeuvring) takes a far detection only when it is likelier its
+   own than clutter. The filter's noise is ``track.multi_sigma_q`` / ``track.multi_sigma_r``, the
+   multi-target tracker's own (the paper tracker keeps ``sigma_q`` / ``sigma_r``).
    Candidates come from a k-d tree over the detections, queried with the radius
    ``gate * sqrt(lambda_max(S_i))`` that bounds each track's gate ellipse.
 3. **Tentative tracks** are then associated the same way with the detections the confirmed tracks
