@@ -88,6 +88,10 @@ def test_to_dict_is_plain_and_parsable() -> None:
 @pytest.mark.parametrize(("assignment", "message"), [
     ("track.sigma_q=-1", "config: track.sigma_q must be > 0"),
     ("track.gate=0", "config: track.gate (g) must be > 0"),
+    ("track.multi_sigma_r=0", "config: track.multi_sigma_r must be > 0"),
+    ("track.multi_cost=mahalanobis", "config: track.multi_cost must be likelihood or distance"),
+    ("track.prob_detect=1", "config: track.prob_detect must be in (0, 1)"),
+    ("track.clutter_per_mpx=0", "config: track.clutter_per_mpx must be > 0"),
     ("track.initial_std=[30, 30, 20, -1]", "config: track.initial_std must be four positive numbers"),
     ("track.trace_limit=10", "config: track.trace_limit must exceed trace(P0)"),
     ("cnn.dr_window=20", "config: cnn.dr_window must be odd"),

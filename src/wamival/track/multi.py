@@ -245,7 +245,7 @@ def likelihood_costs(
     rows: np.ndarray, distance: np.ndarray, pred_cov: np.ndarray, *, R: np.ndarray, gate: float,
     prob_detect: float, clutter_density: float,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The costs -2 ln(likelihood) of the gated pairs and of a miss, per track (``multi_cost = "likelihood"``).
+    """The costs -2 ln(likelihood) of the gated pairs and of a miss per track (``multi_cost="likelihood"``).
 
     Pair (i, j): ``d_ij^2 + ln|S_i| + 2 ln(2 pi) - 2 ln(P_D / lambda)``, i.e. -2 ln of
     ``P_D N(z_j; H x_i, S_i) / lambda``, the likelihood ratio of j being track i's detection against its

@@ -31,6 +31,7 @@ import pytest
 
 pytest.importorskip("stonesoup", reason="Stone Soup is a dev dependency (pip install -e .[dev])")
 
+from scipy.stats import chi2, multivariate_normal  # noqa: E402
 from stonesoup.base import Property  # noqa: E402
 from stonesoup.dataassociator.neighbour import GNNWith2DAssignment  # noqa: E402
 from stonesoup.deleter.base import Deleter  # noqa: E402
@@ -39,7 +40,6 @@ from stonesoup.deleter.multi import CompositeDeleter  # noqa: E402
 from stonesoup.deleter.time import UpdateTimeStepsDeleter  # noqa: E402
 from stonesoup.hypothesiser.distance import DistanceHypothesiser  # noqa: E402
 from stonesoup.initiator.simple import MultiMeasurementInitiator  # noqa: E402
-from scipy.stats import chi2, multivariate_normal  # noqa: E402
 from stonesoup.measures import Mahalanobis, Measure, SquaredMahalanobis  # noqa: E402
 from stonesoup.models.measurement.linear import LinearGaussian  # noqa: E402
 from stonesoup.models.transition.linear import (  # noqa: E402
@@ -76,7 +76,8 @@ class _MissedMoreThan(Deleter):
 
 
 class _NegLogLikelihoodRatio(Measure):
-    """-2 ln(P_D N(z; z_pred, S) / lambda) of a measurement prediction and a detection; inf beyond the gate."""
+    """-2 ln(P_D N(z; z_pred, S) / lambda) of a measurement prediction and a detection; inf beyond the
+    gate."""
 
     gate: float = Property(doc="Mahalanobis gate")
     prob_detect: float = Property(doc="P_D")
@@ -271,8 +272,9 @@ def test_same_tracks_other_parameters(carry_velocity, cost):
     rng = np.random.default_rng(11)
     frames = _scene(rng, n_frames=30, n_targets=10, clutter=6, miss=0.3, camera=True)
     config = TrackConfig(tracker="multi", confirm_hits=2, confirm_window=3, delete_misses=2, multi_gate=2.5,
-                         init_velocity_std=10.0, multi_sigma_q=4.0, multi_sigma_r=3.0, carry_velocity=carry_velocity,
-                         multi_cost=cost, prob_detect=0.8, clutter_per_mpx=40.0, initial_std=(5.0, 5.0, 5.0, 5.0), trace_limit=TRACE_LIMIT)
+                         init_velocity_std=10.0, multi_sigma_q=4.0, multi_sigma_r=3.0,
+                         carry_velocity=carry_velocity, multi_cost=cost, prob_detect=0.8,
+                         clutter_per_mpx=40.0, initial_std=(5.0, 5.0, 5.0, 5.0), trace_limit=TRACE_LIMIT)
     _, n_confirmed = _compare(frames, config)
     assert n_confirmed > 50
     # both deletion rules of confirmed tracks were exercised
