@@ -230,18 +230,19 @@ class TrackConfig:
     # The system under test: "paper" (the single-target tracker above) or "multi" (wamival.track.multi:
     # global nearest neighbour over every track, M-of-N confirmation, deletion). Keys below: multi only.
     tracker: str = "paper"
-    multi_gate: float = 4.0
+    multi_gate: float = 2.0
     init_velocity_std: float = 15.0
     confirm_hits: int = 3
     confirm_window: int = 4
     delete_misses: int = 4
     # The multi-target tracker's own noise (the paper tracker keeps sigma_q / sigma_r) and association
     # cost: "likelihood" (d^2 + ln|S| against the density of clutter and new targets, PDA's weights) or
-    # "distance" (the bare Mahalanobis distance, a miss costs multi_gate: the tracker before 2026-12-15,
-    # with multi_sigma_r = 5, multi_gate = 2). Defaults chosen on scene seed 3 (BENCHMARKS.md).
+    # "distance" (the bare Mahalanobis distance, a miss costs multi_gate; the default). The likelihood
+    # cost's best set on scene seed 3 (multi_sigma_r 1.5, multi_gate 4, prob_detect 0.75,
+    # clutter_per_mpx 200) did not beat the defaults on unseen seeds (BENCHMARKS.md).
     multi_sigma_q: float = 3.0
-    multi_sigma_r: float = 1.5
-    multi_cost: str = "likelihood"
+    multi_sigma_r: float = 5.0
+    multi_cost: str = "distance"
     prob_detect: float = 0.75
     clutter_per_mpx: float = 200.0
     hold_distance_px: float = 10.0
