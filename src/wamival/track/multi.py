@@ -72,6 +72,7 @@ __all__ = [
     "assign",
     "FrameTracks",
     "gate_pairs",
+    "likelihood_costs",
     "MultiTargetTracker",
     "MultiTrackResult",
     "resume_multi_tracker",
