@@ -78,7 +78,7 @@ def test_bad_executor_options_are_one_line_errors(scene_dir: Path, tmp_path: Pat
 
     out = str(tmp_path / "d.csv")
     assert main(["detect", str(scene_dir), "--out", out, "--workers", "0"]) == 2
-    assert "--workers must be >= 1" in capsys.readouterr().err
+    assert "--workers must be an integer >= 1" in capsys.readouterr().err
     assert main(["detect", str(scene_dir), "--out", out, "--ray-address", "auto"]) == 2
     assert "--ray-address needs --executor ray" in capsys.readouterr().err
     assert not (tmp_path / "d.csv").exists()
