@@ -44,6 +44,8 @@ from wamival.scene.homographies import COLUMNS as HOM_COLUMNS
 from wamival.scene.homographies import read_homographies_csv
 from wamival.scene.wpafb import read_wpafb_truth
 from wamival.track.multi_io import read_tracks_csv
+from wamival.track.track_io import COLUMNS as TRACK_COLUMNS
+from wamival.track.track_io import read_track_csv
 from wamival.types import FrameDetections, GroundTruth
 
 EXAMPLES = 2000
@@ -238,6 +240,22 @@ def test_wpafb_truth_csv(scratch: Path, content: bytes) -> None:
     if truths is not None:
         assert sorted(truths) == [1, 2, 3]
 
+
+
+_COV = ["25.0", "0.0", "0.0", "0.0", "25.0", "0.0", "0.0", "9.0", "0.0", "9.0"]
+TRACK_ROWS = [["6", "10.0", "20.0", "1.0", "0.0", *_COV, "lp:w1:p3", "4", "0.5", "0", "0", "0"],
+              ["7", "11.0", "20.0", "1.0", "0.0", *_COV, "", "-1", "inf", "1", "0", "0"],
+              ["8", "12.0", "20.0", "1.0", "0.0", *_COV, "dr:w2", "0", "1.25", "0", "0", "1"]]
+
+
+@FUZZ
+@given(content=csv_files(TRACK_COLUMNS, TRACK_ROWS))
+def test_track_csv(scratch: Path, content: bytes) -> None:
+    track = check_reader(scratch / "track.csv", content, read_track_csv)
+    if track is not None:
+        frames = [s.frame for s in track.steps]
+        assert frames == list(range(frames[0], frames[0] + len(frames))) and frames[0] >= 1
+        assert all(np.all(np.isfinite(s.mean)) and np.all(np.isfinite(s.covariance)) for s in track.steps)
 
 
 TRACKS_HEADER = ("frame", "track_id", "x", "y")

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from wamival.errors import InputError
 from wamival.io import atomic_path, read_csv_table
 from wamival.types import Track, TrackStep
 
@@ -43,6 +44,22 @@ def write_track_csv(path: str | os.PathLike[str], track: Track) -> None:
             ])
 
 
+def _step_problem(frame: int, mean: np.ndarray, cov: np.ndarray, index: int, distance: float,
+                  flags: list[int]) -> str | None:
+    """What is wrong with one parsed step, or None."""
+    if frame < 1:
+        return f"frame {frame} is below 1 (frames are numbered from 1)"
+    if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(cov))):
+        return "the state and its covariance must be finite"
+    if index < -1:
+        return f"detection_index {index} is below -1 (-1 means coasted)"
+    if distance < 0:
+        return f"distance {distance} is negative (nan at the start step, inf without detections)"
+    if any(f not in (0, 1) for f in flags):
+        return f"coasted, halted and homography_missing must be 0 or 1, got {flags}"
+    return None
+
+
 def read_track_csv(path: str | os.PathLike[str], *, target_id: int | None = None) -> Track:
     """Read a track CSV back.
 
@@ -53,8 +70,10 @@ def read_track_csv(path: str | os.PathLike[str], *, target_id: int | None = None
     ------
     FileNotFoundError
         When the file does not exist.
-    ValueError
-        On a missing column, a malformed row (naming the line), or non-consecutive frames.
+    InputError
+        (a ValueError) on a missing column, a malformed row (naming the line: a number that does not
+        parse, a non-finite state or covariance, a frame below 1, a flag other than 0 or 1), or
+        non-consecutive frames.
     """
     path = Path(path)
     steps = []
@@ -69,15 +88,18 @@ def read_track_csv(path: str | os.PathLike[str], *, target_id: int | None = None
                 index = int(row["detection_index"])
                 distance = float(row["distance"])
                 flags = [int(row[c]) for c in ("coasted", "halted", "homography_missing")]
-            except (TypeError, ValueError):
-                raise ValueError(f"{path}: line {lineno} is malformed: {row}") from None
+            except (TypeError, ValueError, OverflowError):
+                raise InputError(f"{path}: line {lineno} is malformed: {row}") from None
+            problem = _step_problem(frame, mean, cov, index, distance, flags)
+            if problem:
+                raise InputError(f"{path}: line {lineno}: {problem}; write the file with `wamival track`")
             if steps and frame != steps[-1].frame + 1:
-                raise ValueError(f"{path}: line {lineno} is frame {frame} after frame {steps[-1].frame}; "
+                raise InputError(f"{path}: line {lineno} is frame {frame} after frame {steps[-1].frame}; "
                                  "a track's frames are consecutive")
             steps.append(TrackStep(
                 frame, mean, cov, mean, cov, row["detection_key"] or None, None if index < 0 else index,
                 distance, bool(flags[0]), bool(flags[1]), bool(flags[2]),
             ))
     if not steps:
-        raise ValueError(f"{path}: no steps; the track file is empty")
+        raise InputError(f"{path}: no steps; the track file is empty")
     return Track(tuple(steps), steps[0].frame, steps[0].mean[:2].copy(), target_id)

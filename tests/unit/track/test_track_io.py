@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from wamival.config import TrackConfig
+from wamival.errors import InputError
 from wamival.track.plot import plot_track, start_from_frame_chain
 from wamival.track.track_io import COLUMNS, read_track_csv, write_track_csv
 from wamival.track.tracker import run_tracker
@@ -55,6 +56,21 @@ def test_track_csv_bad_input(tmp_path):
         read_track_csv(path)
     with pytest.raises(FileNotFoundError):
         read_track_csv(tmp_path / "none.csv")
+
+
+@pytest.mark.parametrize(("column", "value", "message"), [
+    ("x", "nan", "must be finite"), ("cov_x_x", "inf", "must be finite"), ("frame", "0", "below 1"),
+    ("coasted", "2", "must be 0 or 1"), ("detection_index", "-2", "below -1"), ("distance", "-1", "negative"),
+])
+def test_track_csv_values_out_of_range_are_input_errors_naming_the_line(tmp_path, column, value, message):
+    path = tmp_path / "t.csv"
+    write_track_csv(path, _track())
+    lines = path.read_text().splitlines()
+    cells = lines[2].split(",")
+    cells[COLUMNS.index(column)] = value
+    path.write_text("\n".join([lines[0], lines[1], ",".join(cells)]) + "\n")
+    with pytest.raises(InputError, match=f"{path}: line 3: .*{message}"):
+        read_track_csv(path)
 
 
 def test_start_from_frame_chain_inverts_the_composed_motion():
