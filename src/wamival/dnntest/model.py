@@ -354,17 +354,21 @@ class PLGraph:
     def transpose(
         self, start: int, g: torch.Tensor, *, stop: int = -1, magnitude: bool = False,
         masks: dict[str, torch.Tensor] | None = None, pool_idx: dict[int, torch.Tensor] | None = None,
+        cut: frozenset[int] | set[int] = frozenset(),
     ) -> torch.Tensor:
         """Cotangents g (R, *shape of op ``start``) carried back to op ``stop`` (-1: the input):
         (R, *shape of ``stop``). With ``masks`` / ``pool_idx`` (an activation pattern) it is the adjoint of
         the network with that pattern fixed; with ``magnitude`` of the absolute-weight network in which
-        every ReLU passes and every max-pool window spreads (the structure)."""
+        every ReLU passes and every max-pool window spreads (the structure). Cotangents that reach an op
+        of ``cut`` stop there (only the paths that avoid those ops are carried)."""
         r = g.shape[0]
         cot: dict[int, torch.Tensor] = {start: g}
         for i in range(start, stop, -1):
             if i not in cot:
                 continue
             gi = cot.pop(i)
+            if i in cut and i != start:
+                continue
             op = self.ops[i]
             if isinstance(op, Affine):
                 back = [op.transpose(gi, magnitude=magnitude)]
@@ -465,6 +469,7 @@ class ModelWrapper:
         self.output_shape = self.layers[-1].shape
         self._probe = self._probe_module()
         self.feeds = self._feeds()
+        self._graphs: dict[tuple[bool, torch.dtype], tuple[tuple[tuple[int, int], ...], PLGraph]] = {}
 
     # -- structure -------------------------------------------------------------------------------
     def _trace(self) -> torch.fx.GraphModule:
@@ -581,6 +586,7 @@ class ModelWrapper:
             value_of.setdefault(j, (self.graph[j].name, j))
         layers: list[LayerInfo] = []
         nodes: dict[str, int] = {}
+        self._decider: dict[str, int] = {}  # layer -> the first nonlinear operation that reads it
         order = sorted(value_of, key=lambda j: (j == out, j))
         for j in order:
             name, _ = value_of[j]
@@ -588,8 +594,10 @@ class ModelWrapper:
             namer = self.graph[value_of[j][1]]
             kind = ("conv" if namer.op == "conv" else "linear") if namer.op in ("conv", "linear") else (
                 "conv" if len(shape) == 3 else "linear")
-            relu = any(self.graph[c].op in decides for c in consumers(j))
-            layers.append(LayerInfo(name, len(layers), kind, shape, relu))
+            deciders = [c for c in consumers(j) if self.graph[c].op in decides]
+            if deciders:
+                self._decider[name] = min(deciders)
+            layers.append(LayerInfo(name, len(layers), kind, shape, bool(deciders)))
             nodes[name] = j
         self._folded = folded
         return layers, nodes
@@ -621,6 +629,40 @@ class ModelWrapper:
     def feeders(self, layer: str) -> list[str]:
         """The layers that feed ``layer`` directly (see :attr:`feeds`)."""
         return [c for c, d in self.feeds if d == layer]
+
+    def activation(self, layer: str) -> tuple[str, Callable[[torch.Tensor], torch.Tensor]]:
+        """The nonlinear operation that reads neuron layer ``layer``'s value (the first in graph order
+        when several do) as ``(what, f)``: ``f`` maps values (B, *layer shape) to that operation's
+        outputs, with the module's or call's own parameters (GELU's ``approximate``, LeakyReLU's slope,
+        PReLU's weights). An operation the wrapper cannot call on its own (an unknown module or function,
+        or one with a second tensor argument) gives the identity: the value itself decides, as for ReLU.
+        A layer no nonlinear operation reads (the output) gives the identity too."""
+        j = self._decider.get(layer)
+        if j is None:
+            return "identity", _identity
+        nd = self.graph[j]
+        if nd.op == "relu":
+            return "ReLU", torch.relu
+        if nd.op != "elementwise":
+            return "identity", _identity
+        extra = [a for a in nd.args[1:]] + list(nd.kwargs.values())
+        if any(isinstance(a, torch.fx.Node) for a in extra):
+            return "identity", _identity
+        m = nd.module
+        if m is not None:
+            if getattr(m, "inplace", False):
+                return nd.what, lambda v, m=m: m(v.clone())
+            return nd.what, m
+        target = self._fx_target(j)
+        kwargs = {k: v for k, v in nd.kwargs.items() if k != "inplace"}
+        if isinstance(target, str):
+            return nd.what, lambda v, t=target: getattr(v, t)(*nd.args[1:], **kwargs)
+        return nd.what, lambda v, t=target: t(v, *nd.args[1:], **kwargs)
+
+    def _fx_target(self, i: int) -> object:
+        """The fx target (function or method name) of graph node i."""
+        name = next(k for k, v in self._fx_index.items() if v == i)
+        return next(n.target for n in self._traced.graph.nodes if n.name == name)
 
     def layer(self, name: str) -> LayerInfo:
         """The neuron layer called ``name``."""
@@ -797,10 +839,33 @@ class ModelWrapper:
         layer_node = {name: op_of[j] for name, j in self._value_node.items()}
         return PLGraph(ops, inputs, layer_node, shapes, op_of[out])
 
+    def weights_version(self) -> tuple[tuple[int, int], ...]:
+        """A key that changes whenever a parameter or buffer of the model is replaced or modified in place
+        (a training step, ``load_state_dict``, running statistics in train mode)."""
+        tensors = [*self.model.parameters(), *self.model.buffers()]
+        return tuple((id(t), t._version) for t in tensors)
+
+    def pl_graph(self, *, dtype: torch.dtype = torch.float32, structural: bool = False,
+                 engine: str = "the LP engine") -> PLGraph:
+        """:meth:`affine_graph` in ``dtype``, built once per wrapper and weights: the copy is kept and
+        handed out again until :meth:`weights_version` changes (the engines and criteria only read it;
+        do not modify it). Raises as :meth:`affine_graph` does."""
+        key = (structural, dtype)
+        version = self.weights_version()
+        kept = self._graphs.get(key)
+        if kept is None or kept[0] != version:
+            kept = (version, self.affine_graph(structural=structural, engine=engine).to(dtype))
+            self._graphs[key] = kept
+        return kept[1]
+
     def affine_sequence(self) -> list[Op]:
         """The ops of :meth:`affine_graph` in topological order (on a chain: the network, applied in
         order: affine maps, ReLUs and max-pools)."""
         return self.affine_graph().ops
+
+
+def _identity(v: torch.Tensor) -> torch.Tensor:
+    return v
 
 
 def _in_place(n: torch.fx.Node, modules: dict[str, nn.Module]) -> bool:
