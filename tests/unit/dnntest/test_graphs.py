@@ -184,8 +184,8 @@ def test_coverage_on_a_tiny_residual_net_equals_brute_force() -> None:
             return via_conv2
         if (cond, dec) == ("conv2", "add"):
             return (ci, cr, cc) == (di, dr, dc)
-        if (cond, dec) == ("conv1", "add"):
-            return via_conv2 or (ci, cr, cc) == (di, dr, dc)
+        if (cond, dec) == ("conv1", "add"):  # the skip only: the path through conv2 is conv2's pair
+            return (ci, cr, cc) == (di, dr, dc)
         return (cond, dec) == ("add", "fc")
 
     sizes = {"conv1": 32, "conv2": 32, "add": 32, "fc": 2}

@@ -15,9 +15,10 @@ changes sign", vc(d) "d keeps its sign, v1(d) != 0 and |v2(d)| >= sigma |v1(d)| 
 * sign-value (``sv``):  sc(psi) and nsc(P_k minus psi) and vc(d);
 * distance-value (``dv``): nsc(P_k) and dc(psi) and vc(d).
 
-Only connected pairs are conditions (d depends on a unit of psi through non-zero weights, as in the
-paper). When there are more than ``max_pairs`` of them they are sampled with ``seed`` (uniformly
-among all connected pairs when at most 8 * max_pairs pairs are possible, else by drawing decision
+Only connected pairs are conditions (d reads a unit of psi directly, through non-zero weights on
+a path that crosses no other neuron layer, as adjacent layers do in the paper). When there are more
+than ``max_pairs`` of them they are sampled with ``seed`` (uniformly among all connected pairs when at
+most 8 * max_pairs pairs are possible, else by drawing decision
 units uniformly and one connected condition feature each). The default granularity is per feature
 map, which keeps N_dr at 11,520 pairs (per neuron it has millions).
 """
@@ -52,13 +53,16 @@ def _structural_links(
     batch: int = 256,
     graph: PLGraph | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Connected (decision unit of layer ``dec``, unit of layer ``cond``) pairs: the decision depends on
-    the unit through non-zero weights (ReLU, max-pool and elementwise operations pass everything
-    structurally). Batched adjoint of the absolute-weight graph between the two layers."""
+    """Connected (decision unit of layer ``dec``, unit of layer ``cond``) pairs: the decision reads the
+    unit directly, through non-zero weights on a path that crosses no other neuron layer (ReLU, max-pool
+    and elementwise operations pass everything structurally; in ``s = conv2(relu(a)) + relu(a)`` unit
+    ``a[i]`` is a condition of ``s[i]`` only, its effect through ``conv2`` is conv2's pair). Batched adjoint
+    of the absolute-weight graph between the two layers, cut at the other layers."""
     if graph is None:
-        graph = wrapper.affine_graph(structural=True, engine="MC/DC").to(torch.float32)
+        graph = wrapper.pl_graph(structural=True, engine="MC/DC")
     dec_info, cond_info = wrapper.layer(dec), wrapper.layer(cond)
     start, stop = graph.layer_node[dec], graph.layer_node[cond]
+    cut = frozenset(i for name, i in graph.layer_node.items() if name not in (cond, dec))
     wanted = np.arange(n_units(dec_info, granularity)) if decisions is None else np.asarray(decisions)
     decs, units = [], []
     for s in range(0, wanted.size, batch):
@@ -69,7 +73,7 @@ def _structural_links(
             g[torch.arange(r), idx] = 1.0
         else:
             g.reshape(r, -1)[torch.arange(r), idx] = 1.0
-        g = graph.transpose(start, g, stop=stop, magnitude=True)
+        g = graph.transpose(start, g, stop=stop, magnitude=True, cut=cut)
         reach = unit_values(g.reshape(r, *cond_info.shape), cond_info, granularity) > 0
         d, u = np.nonzero(reach.numpy())
         decs.append(wanted[s : s + batch][d])
@@ -121,7 +125,7 @@ class MCDC(Criterion):
             self.groups[lk] = groups
             group_of[lk] = np.repeat(np.arange(len(groups)), [g.size for g in groups])
         bound = [len(self.groups[lk]) * n_units(wrapper.layer(lk1), granularity) for lk, lk1 in wrapper.feeds]
-        graph = wrapper.affine_graph(structural=True, engine="MC/DC").to(torch.float32)
+        graph = wrapper.pl_graph(structural=True, engine="MC/DC")
         # Enumerate every connected pair when that is cheap; otherwise draw decision units uniformly and
         # one connected condition feature for each (close to uniform over the connected pairs).
         enumerate_all = sum(bound) <= 8 * max_pairs
