@@ -15,7 +15,7 @@ from wamival import vocab
 from wamival.config import Config
 from wamival.options import integer, number
 
-__all__ = ["load_model", "register", "run"]
+__all__ = ["load_model", "pair_network", "register", "run"]
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -27,10 +27,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--model",
-        required=True,
         metavar="SPEC",
-        help="ndr / nlp (the package's trained networks) or module:function returning a model",
+        help="one network: ndr / nlp (the package's trained networks) or module:function returning a "
+             "model (or give --network, with --models, instead)",
     )
+    p.add_argument("--models", metavar="DIR|MODULE:FUNCTION",
+                   help="the tracker's pair as detect / track / campaigns take it: a models directory or "
+                        "a user's pair as module:function (default: the package's trained pair); with "
+                        "--network")
+    p.add_argument("--network", choices=("dr", "lp"),
+                   help="which network of the pair to test: dr (N_dr) or lp (N_lp; heat-map oracle)")
     p.add_argument("--inputs", required=True, metavar="FILE",
                    help=".npy of inputs (N, C, H, W), or a tests.npz written by dnntest (its inputs)")
     p.add_argument(
@@ -140,6 +146,36 @@ def load_model(spec: str) -> tuple[object, tuple[int, int, int] | None]:
     return fn(), None
 
 
+def pair_network(spec: str | None, network: str, config: Config) -> tuple[object, tuple[int, int, int]]:
+    """One network of the tracker's pair (``--models`` as the detector takes it, ``network`` dr / lp,
+    checked against the configuration's ``cnn`` section as the detector checks it) and its input shape
+    (N + 1, window, window)."""
+    from wamival.detect.models import resolve_models
+
+    models = resolve_models(spec, config.cnn)
+    net = models.dr if network == "dr" else models.lp
+    size = int(net.window)
+    return net, (int(net.n_previous) + 1, size, size)
+
+
+def _network_from_args(args: argparse.Namespace, config: Config
+                       ) -> tuple[object, tuple[int, ...] | None, str]:
+    """(model, input shape or None, the network's kind: dr, lp or user) from --model / --models --network."""
+    if args.model is not None and (args.models is not None or args.network is not None):
+        raise ValueError("give either --model SPEC (one network) or --network dr|lp (with --models for a "
+                         "pair other than the package's), not both")
+    if args.model is None and args.network is None:
+        if args.models is not None:
+            raise ValueError("--models needs --network dr or --network lp: which network of the pair to test")
+        raise ValueError("give the network to test: --model SPEC, or --network dr|lp (with --models "
+                         "DIR|MODULE:FUNCTION for a user's pair)")
+    if args.network is not None:
+        net, shape = pair_network(args.models, args.network, config)
+        return net, shape, args.network
+    model, shape = load_model(args.model)
+    return model, shape, {"ndr": "dr", "nlp": "lp"}.get(args.model, "user")
+
+
 def run(args: argparse.Namespace, config: Config) -> int:
     import torch
 
@@ -162,14 +198,18 @@ def run(args: argparse.Namespace, config: Config) -> int:
         raise ValueError(f"--epsilon must be > 0, got {epsilon}")
     if budget < 1:
         raise ValueError(f"--budget must be >= 1, got {budget}")
-    plan = OutputPlan("wamival dnntest", force=args.force, inputs=[args.inputs, args.profile_inputs])
+    plan = OutputPlan("wamival dnntest", force=args.force,
+                      inputs=[args.inputs, args.profile_inputs, args.models])
     plan.directory(args.out)
     plan.check()
     inputs = read_inputs(args.inputs, "--inputs")
-    model, shape = load_model(args.model)
+    model, shape, kind = _network_from_args(args, config)
     if not isinstance(model, torch.nn.Module):
         raise ValueError(f"--model {args.model} did not return a torch.nn.Module")
     shape = shape or tuple(inputs.shape[1:])
+    if tuple(inputs.shape[1:]) != tuple(shape):
+        raise ValueError(f"{args.inputs} holds inputs of shape {tuple(inputs.shape[1:])} but the network "
+                         f"takes {tuple(shape)} (C, H, W); give windows of that shape")
     wrapper = ModelWrapper(model, input_shape=shape, input_range=input_range)
     torch.manual_seed(seed)
     prof = None
@@ -186,7 +226,7 @@ def run(args: argparse.Namespace, config: Config) -> int:
         seed=seed,
     )
     engine = make_engine(engine_name, seed=seed, time_limit=args.time_limit, max_solves=args.max_solves)
-    oracle_name = args.oracle or ("heatmap" if args.model == "nlp" else "classifier")
+    oracle_name = args.oracle or ("heatmap" if kind == "lp" else "classifier")
     if oracle_name == "heatmap":
         from wamival.detect.cnn import heatmap
 
