@@ -169,9 +169,12 @@ def generate_tests(
     rng = np.random.default_rng(seed)
     start = time.perf_counter()
     acts = {}
-    for s in range(0, x.shape[0], 256):
-        part = wrapper.activations(x[s : s + 256])
-        acts = part if not acts else {k: torch.cat([acts[k], part[k]]) for k in acts}
+    # one thread for the seeds' batches too: on a shared machine a second thread made a batch of 20
+    # residual-CNN windows 20x slower (BENCHMARKS.md, "DNN test generation on general graphs")
+    with torch_threads(1):
+        for s in range(0, x.shape[0], 256):
+            part = wrapper.activations(x[s : s + 256])
+            acts = part if not acts else {k: torch.cat([acts[k], part[k]]) for k in acts}
     covered: set[str] = set() if criterion.pairwise else criterion.covered_by(acts)
     tried: set[str] = set()
     kept = KeptTests(wrapper.input_shape, spool)

@@ -35,6 +35,7 @@ not confirm give no candidate and a reason.
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, field
 
@@ -115,6 +116,14 @@ def _unit_cotangents(
     else:
         g.reshape(len(units), -1)[torch.arange(len(units)), torch.as_tensor(units, dtype=torch.long)] = 1.0
     return g
+
+
+@functools.lru_cache(maxsize=8)
+def _distance_rows(n: int) -> sp.csr_matrix:
+    """The rows ``+-delta_i - t`` of ``|x' - x0| <= t`` over n free elements and t (built once per n)."""
+    eye = sp.identity(n, format="csr")
+    ones = sp.csr_matrix(np.ones((n, 1)))
+    return sp.vstack([sp.hstack([eye, -ones]), sp.hstack([-eye, -ones])], format="csr")
 
 
 @dataclass
@@ -232,7 +241,7 @@ class LPEngine(Engine):
             return EngineResult(None, float("inf"), f"not covered ({options})")
         # float32 throughout the encoding: float64 convolutions are many times slower on CPUs, and the
         # margins (1e-4) are far above float32 rounding; the concrete forward pass has the last word.
-        ops = wrapper.affine_graph().to(torch.float32)
+        ops = wrapper.pl_graph()
         deadline = time.perf_counter() + self.time_limit
         solves = _Solves(self.max_solves)
         best: EngineResult | None = None
@@ -398,10 +407,9 @@ class LPEngine(Engine):
             elif i in state.sticky:
                 sel = state.sticky[i]
                 add_bounds(r, r.units[sel], r.low[sel], r.high[sel], margin)
-        bounds = [(lo - float(xl[i]), hi - float(xl[i])) for i in free.tolist()] + [(0.0, eps)]
-        eye = sp.identity(n, format="csr")
-        ones = sp.csr_matrix(np.ones((n, 1)))
-        dist_a = sp.vstack([sp.hstack([eye, -ones]), sp.hstack([-eye, -ones])], format="csr")
+        xl_free = xl[free].double().numpy()
+        bounds = np.stack([np.append(lo - xl_free, 0.0), np.append(hi - xl_free, eps)], axis=1)
+        dist_a = _distance_rows(n)
         diff = (x0f[free] - xl[free]).numpy()
         dist_b = np.concatenate([diff, -diff])
         cost = np.zeros(n + 1)
