@@ -19,6 +19,10 @@ Its hypothesiser pairs every track with every detection in Python, so it runs on
 ``--ss-frames`` frames (``scene``) or on a crop of ``--ss-crop`` of the area (``wpafb``, the crop's own
 per-frame time is reported, not an extrapolation).
 
+``--set track.KEY=VALUE`` (repeatable) sets the multi-target tracker's keys, e.g. ``--set
+track.multi_motion=imm``; where a key has no Stone Soup counterpart (the IMM, the joint assignment) the
+baseline is Stone Soup's nearest tracker, and the output says so.
+
 Run: ``.venv/bin/python bench/mtt_speed.py --case scene`` (about 3 minutes on a 2-core container) and
 ``.venv/bin/python bench/mtt_speed.py --case wpafb`` (about 2 minutes).
 """
@@ -26,6 +30,7 @@ Run: ``.venv/bin/python bench/mtt_speed.py --case scene`` (about 3 minutes on a 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import platform
 import sys
 import time
@@ -33,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from wamival.config import TrackConfig
+from wamival.config import Config, TrackConfig
 from wamival.track.multi import MultiTargetTracker
 from wamival.types import Detection, FrameDetections
 
@@ -131,8 +136,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--detections", type=int, default=15000, help="detections per frame, wpafb stream")
     parser.add_argument("--ss-frames", type=int, default=10, help="frames Stone Soup runs (scene)")
     parser.add_argument("--ss-crop", type=float, default=1 / 64, help="area fraction Stone Soup runs (wpafb)")
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        help="track.KEY=VALUE for the multi-target tracker (repeatable), e.g. track.multi_motion=imm",
+    )
     args = parser.parse_args(argv)
-    config = TrackConfig(tracker="multi")
+    config = Config().with_overrides(["track.tracker=multi", *args.overrides]).track
+    # Stone Soup has no IMM and no joint confirmed + tentative assignment: its baseline is then the
+    # nearest tracker it has (constant velocity, confirmed tracks first), said so in the output
+    ss_config = dataclasses.replace(config, multi_motion="cv", multi_association="confirmed_first")
+    print(f"multi-target tracker: {', '.join(f'{k}={v}' for k, v in vars(config).items())}")
+    if ss_config != config:
+        print("Stone Soup baseline: the same keys but multi_motion=cv, multi_association=confirmed_first "
+              "(Stone Soup has no IMM; its MultiMeasurementInitiator associates confirmed tracks first)")
     print(
         f"machine: {platform.machine()}, {platform.python_implementation()} {platform.python_version()}, "
         f"numpy {np.__version__}; shared 2-core container (figures noisy)"
@@ -172,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
     ours_small = np.array(
         [np.median(_time_ours(ss_frames, config)[0][args.warmup :]) for _ in range(args.repeat)]
     )
-    ss = _time_stone_soup(ss_frames, config)
+    ss = _time_stone_soup(ss_frames, ss_config)
     if ss is not None:
         ss_times = ss[args.warmup :]
         n_small = np.mean([len(fd) for fd in ss_frames[args.warmup :]])

@@ -247,6 +247,17 @@ class TrackConfig:
     clutter_per_mpx: float = 200.0
     hold_distance_px: float = 10.0
     warmup_frames: int = 5
+    # The multi-target tracker's motion model: "cv" (one near-constant-velocity filter, multi_sigma_q) or
+    # "imm" (wamival.track.imm: a quiet mode with multi_sigma_q and a manoeuvre mode with imm_sigma_q,
+    # switching with probabilities imm_enter / imm_leave per frame).
+    multi_motion: str = "cv"
+    # "confirmed_first": confirmed tracks take their detections before tentative ones (Stone Soup's
+    # MultiTargetTracker with a MultiMeasurementInitiator); "joint": one assignment over all live tracks,
+    # so that a confirmed track cannot take a detection that a neighbour's tentative track explains better.
+    multi_association: str = "confirmed_first"
+    imm_sigma_q: float = 10.0
+    imm_enter: float = 0.05
+    imm_leave: float = 0.3
 
     def __post_init__(self) -> None:
         _require(self.tracker in ("paper", "multi"), "track.tracker", "must be paper or multi")
@@ -265,6 +276,12 @@ class TrackConfig:
         _require(self.clutter_per_mpx > 0, "track.clutter_per_mpx",
                  "must be > 0 (false and new-target detections per megapixel per frame)")
         _require(self.hold_distance_px > 0, "track.hold_distance_px", "must be > 0")
+        _require(self.multi_motion in ("cv", "imm"), "track.multi_motion", "must be cv or imm")
+        _require(self.multi_association in ("confirmed_first", "joint"), "track.multi_association",
+                 "must be confirmed_first or joint")
+        _require(self.imm_sigma_q > 0, "track.imm_sigma_q", "must be > 0 (px/frame^2)")
+        _require(0 < self.imm_enter < 1, "track.imm_enter", "must be in (0, 1) (a probability per frame)")
+        _require(0 < self.imm_leave < 1, "track.imm_leave", "must be in (0, 1) (a probability per frame)")
         _require(self.warmup_frames >= 0, "track.warmup_frames",
                  "must be >= 0 (frames the multi-target tracker runs before a campaign's start frame)")
         _require(self.sigma_q > 0, "track.sigma_q", "must be > 0")

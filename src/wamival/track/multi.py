@@ -18,13 +18,20 @@ The filter, the camera-motion carry, the gate and the Joseph-form update are the
    multi-target tracker's own (the paper tracker keeps ``sigma_q`` / ``sigma_r``).
    Candidates come from a k-d tree over the detections, queried with the radius
    ``gate * sqrt(lambda_max(S_i))`` that bounds each track's gate ellipse.
+   With ``track.multi_motion = "imm"`` each track is an IMM of two near-constant-velocity modes
+   (:mod:`wamival.track.imm`): a quiet one (``multi_sigma_q``) and a manoeuvre one (``imm_sigma_q``: the
+   scene's vehicles turn and brake within a frame), switching with ``imm_enter`` / ``imm_leave`` per
+   frame. Its gate is the one of the widest mode, the reported state and ``d_ij`` are those of the
+   moment-matched prediction, and the likelihood cost uses the mixture ``sum_m c_m N(z; H x_m, S_m)``.
+   ``track.multi_association = "joint"`` puts confirmed and tentative tracks into one assignment
+   (below: confirmed tracks first).
 3. **Tentative tracks** are then associated the same way with the detections the confirmed tracks
    left; a detection nobody took **starts a tentative track** at its position, velocity zero with
    standard deviation ``track.init_velocity_std`` (px/frame) and position covariance R, so that its
    velocity comes from the detections that follow (Kalman updates from a wide prior: after two
    detections about their difference).
-4. **Updates:** an assigned track takes the Joseph-form update, an unassigned one coasts (keeps the
-   prediction).
+4. **Updates:** an assigned track takes the Joseph-form update (every mode of an IMM, whose mode
+   probabilities then follow the modes' likelihoods), an unassigned one coasts (keeps the prediction).
 5. **Management.** A tentative track is *confirmed* once it holds ``confirm_hits`` (M) detections, its
    first included; it is *deleted* when it has missed more than N - M of its frames (N =
    ``confirm_window``), i.e. when it can no longer show M detections in its first N frames. A confirmed
@@ -35,7 +42,11 @@ The filter, the camera-motion carry, the gate and the Joseph-form update are the
 The order (confirmed tracks, then tentative ones, then births; deletion of confirmed tracks before the
 new confirmations) is the one of Stone Soup's ``MultiTargetTracker`` with a ``MultiMeasurementInitiator``;
 tests/unit/track/test_multi_stonesoup.py builds that tracker from Stone Soup components and checks the
-same tracks to 1e-6 px. The gate is strict, as Stone Soup's ``DistanceHypothesiser`` (a pair at exactly
+same tracks to 1e-6 px (``multi_motion = "cv"``, ``multi_association = "confirmed_first"``: Stone Soup
+1.9 has neither an IMM nor a joint assignment of confirmed and tentative tracks; the IMM is checked
+against filterpy's ``IMMEstimator`` in tests/unit/track/test_imm.py, the joint assignment by known
+answers in tests/unit/track/test_multi_association.py). The gate is strict, as Stone Soup's
+``DistanceHypothesiser`` (a pair at exactly
 the gate would cost what leaving the track unassigned costs; the paper's single-target gate is inclusive,
 ``d <= g``). The one difference left: between assignments of exactly equal total cost (a tie, of measure
 zero with real-valued detections) the two may choose differently; both are optimal
@@ -57,6 +68,14 @@ from scipy.sparse.csgraph import min_weight_full_bipartite_matching
 from scipy.spatial import cKDTree
 
 from wamival.config import TrackConfig
+from wamival.track.imm import (
+    combine,
+    mix,
+    mixture_log_likelihoods,
+    mode_log_likelihoods,
+    mode_probabilities,
+    transition_matrix,
+)
 from wamival.track.kalman import (
     carry_states,
     constant_velocity_model,
@@ -125,11 +144,13 @@ class FrameTracks:
 
 @dataclass
 class _State:
-    """The tracker's state between frames (live tracks only)."""
+    """The tracker's state between frames (live tracks only): K tracks of M motion modes (M = 1 for
+    ``multi_motion = "cv"``)."""
 
     ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
-    mean: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
-    cov: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
+    mean: np.ndarray = field(default_factory=lambda: np.zeros((0, 1, 4)))
+    cov: np.ndarray = field(default_factory=lambda: np.zeros((0, 1, 4, 4)))
+    mode_prob: np.ndarray = field(default_factory=lambda: np.zeros((0, 1)))
     confirmed: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     hits: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     misses: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
@@ -139,8 +160,8 @@ class _State:
 
     def copy(self) -> _State:
         return _State(
-            self.ids.copy(), self.mean.copy(), self.cov.copy(), self.confirmed.copy(), self.hits.copy(),
-            self.misses.copy(), self.run_misses.copy(), self.next_id, self.frame,
+            self.ids.copy(), self.mean.copy(), self.cov.copy(), self.mode_prob.copy(), self.confirmed.copy(),
+            self.hits.copy(), self.misses.copy(), self.run_misses.copy(), self.next_id, self.frame,
         )
 
 
@@ -280,14 +301,43 @@ class MultiTargetTracker:
         ``carry_velocity``, ``trace_limit`` as the paper tracker; the ``multi_sigma_q``,
         ``multi_sigma_r`` (its own process and measurement noise), ``multi_gate``, ``multi_cost``,
         ``prob_detect``, ``clutter_per_mpx``, ``init_velocity_std``, ``confirm_hits``,
-        ``confirm_window`` and ``delete_misses`` keys of the multi-target tracker (module docstring).
+        ``confirm_window``, ``delete_misses``, ``multi_motion``, ``imm_*`` and ``multi_association`` keys of
+        the multi-target tracker (module docstring).
     """
 
     def __init__(self, config: TrackConfig | None = None) -> None:
         self.config = config or TrackConfig()
-        self.F, self.Q = constant_velocity_model(1.0, self.config.multi_sigma_q)
-        _, self.R = measurement_model(self.config.multi_sigma_r)
-        self._state = _State()
+        cfg = self.config
+        self.F, q_quiet = constant_velocity_model(1.0, cfg.multi_sigma_q)
+        _, self.R = measurement_model(cfg.multi_sigma_r)
+        if cfg.multi_motion == "imm":
+            _, q_manoeuvre = constant_velocity_model(1.0, cfg.imm_sigma_q)
+            self.Q = np.stack([q_quiet, q_manoeuvre])
+            self.transition = transition_matrix(cfg.imm_enter, cfg.imm_leave)
+            # a new track starts in the modes' stationary distribution
+            stay = cfg.imm_enter / (cfg.imm_enter + cfg.imm_leave)
+            self.initial_mode_prob = np.array([1.0 - stay, stay])
+        else:
+            self.Q = q_quiet[None]
+            self.transition = np.ones((1, 1))
+            self.initial_mode_prob = np.ones(1)
+        self._state = _State(mean=np.zeros((0, len(self.Q), 4)), cov=np.zeros((0, len(self.Q), 4, 4)),
+                             mode_prob=np.zeros((0, len(self.Q))))
+
+    def _modal_gate_pairs(
+        self, idx: np.ndarray, modal_mean: np.ndarray, modal_cov: np.ndarray, pred_mean: np.ndarray,
+        pred_cov: np.ndarray, xy: np.ndarray, tree: cKDTree,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The pairs of tracks ``idx`` inside the gate of each track's widest mode (largest ``|S|``; the
+        manoeuvre mode but for a track just born), sorted by track then detection, with the
+        Mahalanobis distance under each track's combined prediction."""
+        s = innovation_covariances(modal_cov[idx].reshape(-1, 4, 4), R=self.R).reshape(len(idx), -1, 2, 2)
+        widest = np.argmax(s[..., 0, 0] * s[..., 1, 1] - s[..., 0, 1] * s[..., 1, 0], axis=1)
+        rows, cols, _ = gate_pairs(modal_mean[idx, widest], modal_cov[idx, widest], xy, R=self.R,
+                                   gate=self.config.multi_gate, tree=tree)
+        y = xy[cols] - pred_mean[idx[rows], :2]
+        s_inv = inverse_2x2(innovation_covariances(pred_cov[idx], R=self.R))[rows]
+        return rows, cols, np.sqrt(np.einsum("pi,pij,pj->p", y, s_inv, y))
 
     def snapshot(self) -> _State:
         """A copy of the state after the last frame (for :meth:`restore`)."""
@@ -321,32 +371,58 @@ class MultiTargetTracker:
         xy = fd.xy.reshape(-1, 2).astype(np.float64)
         n_det = len(xy)
         missing = fd.cur_from_prev is None
+        n_tracks, n_modes = st.mean.shape[:2]
         mean, cov = st.mean, st.cov
-        if len(mean) and not missing:
+        if n_tracks and not missing:
             try:
-                mean, cov = carry_states(mean, cov, fd.cur_from_prev, carry_velocity=cfg.carry_velocity)
+                flat_mean, flat_cov = carry_states(mean.reshape(-1, 4), cov.reshape(-1, 4, 4),
+                                                   fd.cur_from_prev, carry_velocity=cfg.carry_velocity)
             except ValueError as exc:
                 raise ValueError(
                     f"frame {fd.frame}: {exc}; fix the registration of this frame or drop its homography"
                 ) from None
-        pred_mean, pred_cov = predict_states(mean, cov, F=self.F, Q=self.Q)
+            mean, cov = flat_mean.reshape(mean.shape), flat_cov.reshape(cov.shape)
+        if n_modes > 1:
+            mean, cov, mode_prior = mix(mean, cov, st.mode_prob, transition=self.transition)
+        else:
+            mode_prior = st.mode_prob
+        modal_mean, modal_cov = np.empty_like(mean), np.empty_like(cov)
+        for m in range(n_modes):
+            modal_mean[:, m], modal_cov[:, m] = predict_states(mean[:, m], cov[:, m], F=self.F, Q=self.Q[m])
+        if n_modes > 1:
+            pred_mean, pred_cov = combine(modal_mean, modal_cov, mode_prior)
+        else:
+            pred_mean, pred_cov = modal_mean[:, 0], modal_cov[:, 0]
 
-        assigned = np.full(len(pred_mean), -1, np.int64)
-        distance = np.full(len(pred_mean), np.inf)
+        assigned = np.full(n_tracks, -1, np.int64)
+        distance = np.full(n_tracks, np.inf)
         free = np.ones(n_det, bool)
         tree = cKDTree(xy) if n_det else None
-        for group in (st.confirmed, ~st.confirmed):
+        groups = (st.confirmed, ~st.confirmed) if cfg.multi_association == "confirmed_first" else (
+            np.ones_like(st.confirmed),)
+        for group in groups:
             idx = np.flatnonzero(group)
             if not len(idx) or not free.any():
                 continue
-            rows, cols, d = gate_pairs(pred_mean[idx], pred_cov[idx], xy, R=self.R, gate=cfg.multi_gate,
-                                       tree=tree)
+            if n_modes > 1:
+                rows, cols, d = self._modal_gate_pairs(idx, modal_mean, modal_cov, pred_mean, pred_cov, xy,
+                                                       tree)
+            else:
+                rows, cols, d = gate_pairs(pred_mean[idx], pred_cov[idx], xy, R=self.R, gate=cfg.multi_gate,
+                                           tree=tree)
             ok = free[cols]
             rows, cols, d = rows[ok], cols[ok], d[ok]
             if cfg.multi_cost == "likelihood":
                 cost, miss = likelihood_costs(rows, d, pred_cov[idx], R=self.R, gate=cfg.multi_gate,
                                               prob_detect=cfg.prob_detect,
                                               clutter_density=cfg.clutter_per_mpx * 1e-6)
+                if n_modes > 1:
+                    tracks = idx[rows]
+                    log_l = mixture_log_likelihoods(
+                        mode_prior[tracks],
+                        mode_log_likelihoods(modal_mean[tracks], modal_cov[tracks], xy[cols], R=self.R),
+                    )
+                    cost = -2 * (log_l + np.log(cfg.prob_detect / (cfg.clutter_per_mpx * 1e-6)))
             else:
                 cost, miss = d, cfg.multi_gate
             got = assign(rows, cols, cost, n_tracks=len(idx), n_detections=n_det, gate=miss)
@@ -358,11 +434,23 @@ class MultiTargetTracker:
                 wanted = np.flatnonzero(hit) * n_det + got[hit]
                 distance[idx[hit]] = d[np.searchsorted(pair, wanted)]
 
-        post_mean, post_cov = pred_mean.copy(), pred_cov.copy()
+        post_modal_mean, post_modal_cov = modal_mean.copy(), modal_cov.copy()
+        mode_prob = mode_prior.copy()
         hit = assigned >= 0
         if hit.any():
-            post_mean[hit], post_cov[hit] = update_states(pred_mean[hit], pred_cov[hit], xy[assigned[hit]],
-                                                          R=self.R)
+            z = xy[assigned[hit]]
+            for m in range(n_modes):
+                post_modal_mean[hit, m], post_modal_cov[hit, m] = update_states(
+                    modal_mean[hit, m], modal_cov[hit, m], z, R=self.R
+                )
+            if n_modes > 1:
+                mode_prob[hit] = mode_probabilities(
+                    mode_prior[hit], mode_log_likelihoods(modal_mean[hit], modal_cov[hit], z, R=self.R)
+                )
+        if n_modes > 1:
+            post_mean, post_cov = combine(post_modal_mean, post_modal_cov, mode_prob)
+        else:
+            post_mean, post_cov = post_modal_mean[:, 0], post_modal_cov[:, 0]
         hits = st.hits + hit
         misses = st.misses + ~hit
         run_misses = np.where(hit, 0, st.run_misses + 1)
@@ -404,8 +492,9 @@ class MultiTargetTracker:
         keep = ~record.deleted
         self._state = _State(
             ids=record.ids[keep],
-            mean=record.mean[keep],
-            cov=record.covariance[keep],
+            mean=cat(post_modal_mean, np.repeat(new_mean[:, None], n_modes, axis=1))[keep],
+            cov=cat(post_modal_cov, np.repeat(new_cov[:, None], n_modes, axis=1))[keep],
+            mode_prob=cat(mode_prob, np.tile(self.initial_mode_prob, (n_new, 1)))[keep],
             confirmed=record.confirmed[keep],
             hits=cat(hits, np.ones(n_new, np.int64))[keep],
             misses=cat(misses, np.zeros(n_new, np.int64))[keep],

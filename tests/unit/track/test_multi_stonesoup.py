@@ -126,7 +126,11 @@ def _stone_soup(frames: list[FrameDetections], config: TrackConfig, on_frame=Non
     """Per frame: {birth (frame, index): (mean, cov, assigned index or -1, confirmed)} of Stone Soup.
 
     ``on_frame(frame)``, when given, is called as each frame is done (bench/mtt_speed.py times it).
+    Stone Soup has no IMM and associates confirmed tracks first: those keys must be ``cv`` and
+    ``confirmed_first`` (tests/unit/track/test_imm.py cross-checks the IMM against filterpy instead).
     """
+    if config.multi_motion != "cv" or config.multi_association != "confirmed_first":
+        raise ValueError("the Stone Soup reference is the cv, confirmed_first tracker")
     q = config.multi_sigma_q**2
     transition = CombinedLinearGaussianTransitionModel([ConstantVelocity(q), ConstantVelocity(q)])
     measurement = LinearGaussian(ndim_state=4, mapping=(0, 2),
