@@ -10,6 +10,8 @@ Usage::
     python tools/mutation.py                       # every core module
     python tools/mutation.py kalman background     # some of them
     python tools/mutation.py --list
+    python tools/mutation.py lp --sample 120       # a seeded random sample of lp's mutants
+    python tools/mutation.py --resume DIR          # after writing tests: rerun a kept copy's survivors
 
 Cost: mutmut runs each mutant in a fresh fork, so session fixtures are rebuilt per mutant; the
 ``adversary`` and ``replay`` modules' tests need the tiny replay cache (a detector pass, ~8 s), which
@@ -20,13 +22,21 @@ The score is killed / (killed + survived + no tests + suspicious), timeouts coun
 mutant no test reaches counts as a survivor. Which surviving mutants are equivalent is a human
 judgement: ``--keep`` leaves each scratch copy so that ``mutmut results`` / ``mutmut show NAME`` can be
 run in it. The summary (JSON) goes to ``out/mutation/summary.json``.
+
+For the modules that take hours, ``--sample N`` tests a seeded uniform random sample of N of the
+module's mutants (the score is then an estimate; its 95 % Wilson interval is printed). ``--resume DIR``
+copies the current ``tests/`` into a kept scratch copy and reruns only its survivors there (killed
+mutants stay killed when tests are added; the mutated files must be unchanged).
 """
 
 from __future__ import annotations
 
 import argparse
+import filecmp
 import json
+import math
 import os
+import random
 import shutil
 import subprocess
 import sys
@@ -136,25 +146,95 @@ def scratch_copy(module: str, where: Path) -> Path:
     return work
 
 
-def run_module(module: str, where: Path, children: int) -> dict[str, object]:
-    work = scratch_copy(module, where)
-    mutmut = [sys.executable, "-m", "mutmut"]
+#: Modules whose code takes no part in building the tests' tiny replay cache (a detector pass and the
+#: clean tracks): their mutants' test sessions may load one kept cache (tests/unit/conftest.py) instead of
+#: rebuilding it per mutant. Not ``replay`` (it builds the cache), nor the detector's or tracker's modules.
+REUSES_TINY_REPLAY = {"adversary", "lp", "engines", "coverage", "distance"}
+
+
+def _env(work: Path | None = None) -> dict[str, str]:
     env = {**os.environ, "WAMIVAL_PROGRESS": "0", "PYTHONPATH": ""}
+    env.pop("WAMIVAL_TINY_REPLAY_DIR", None)
+    if work is not None and work.name in REUSES_TINY_REPLAY:
+        env["WAMIVAL_TINY_REPLAY_DIR"] = str(work / ".tiny_replay")
+    return env
+
+
+def all_mutant_names(work: Path) -> list[str]:
+    """Generate the mutants of a scratch copy (mutmut's own generation step, no test run) and list them."""
+    script = ("from pathlib import Path\n"
+              "from mutmut.__main__ import create_mutants, store_lines_covered_by_tests\n"
+              "from mutmut.utils.file_utils import copy_also_copy_files, copy_src_dir, setup_source_paths\n"
+              "Path('mutants').mkdir(exist_ok=True)\n"
+              "copy_src_dir(); copy_also_copy_files(); setup_source_paths(); store_lines_covered_by_tests()\n"
+              "create_mutants(1)\n")
+    subprocess.run([sys.executable, "-c", script], cwd=work, env=_env(), check=True, capture_output=True)
+    names: list[str] = []
+    for meta in sorted((work / "mutants").rglob("*.meta")):
+        names += sorted(json.loads(meta.read_text())["exit_code_by_key"])
+    return names
+
+
+def _mutmut_run(work: Path, children: int, names: list[str]) -> float:
     t0 = time.perf_counter()
-    with open(work / "mutmut-run.log", "w") as log:
-        subprocess.run([*mutmut, "run", "--max-children", str(children)], cwd=work, env=env, stdout=log,
-                       stderr=subprocess.STDOUT, check=False)
-    seconds = time.perf_counter() - t0
-    subprocess.run([*mutmut, "export-cicd-stats"], cwd=work, env=env, capture_output=True, check=False)
-    stats_file = work / "mutants" / "mutmut-cicd-stats.json"
-    if not stats_file.exists():
-        tail = (work / "mutmut-run.log").read_text()[-2000:]
-        raise RuntimeError(f"mutmut gave no statistics for {module}; the end of its log:\n{tail}")
-    stats = json.loads(stats_file.read_text())
-    survivors = subprocess.run([*mutmut, "results"], cwd=work, env=env, capture_output=True, text=True,
-                               check=False).stdout
-    return {"module": module, "files": MODULES[module][0], "tests": MODULES[module][1], "seconds":
-            round(seconds, 1), **score(work, stats, survivors, mutmut, env)}
+    with open(work / "mutmut-run.log", "a") as log:
+        subprocess.run([sys.executable, "-m", "mutmut", "run", "--max-children", str(children), *names],
+                       cwd=work, env=_env(work), stdout=log, stderr=subprocess.STDOUT, check=False)
+    return time.perf_counter() - t0
+
+
+def run_module(module: str, where: Path, children: int, sample: int | None = None,
+               sample_seed: int = 0) -> dict[str, object]:
+    work = scratch_copy(module, where)
+    names: list[str] = []
+    population = None
+    if sample is not None:
+        every = all_mutant_names(work)
+        population = len(every)
+        names = sorted(random.Random(sample_seed).sample(every, min(sample, len(every))))
+    seconds = _mutmut_run(work, children, names)
+    row = {"module": module, "files": MODULES[module][0], "tests": MODULES[module][1], "seconds":
+           round(seconds, 1), **rescore(work)}
+    if population is not None:
+        row.update(sampled=len(names), population=population, sample_seed=sample_seed)
+    return row
+
+
+def unchecked_mutants(work: Path) -> list[str]:
+    """The mutants of a scratch copy that no run has tested yet (a run cut short)."""
+    names: list[str] = []
+    for meta in sorted((work / "mutants").rglob("*.meta")):
+        names += sorted(k for k, v in json.loads(meta.read_text())["exit_code_by_key"].items() if v is None)
+    return names
+
+
+def resume(work: Path, children: int, sample: int | None = None, sample_seed: int = 0) -> dict[str, object]:
+    """Copy the current tests into a kept scratch copy and rerun its survivors (and, with ``sample``, a
+    seeded random sample of the mutants a cut run left untested)."""
+    module = work.name
+    if module not in MODULES:
+        raise SystemExit(f"error: {work} is not a scratch copy of a module (its name must be one of "
+                         f"{', '.join(MODULES)})")
+    for pattern in MODULES[module][0]:
+        for src in ROOT.glob(pattern):
+            if not filecmp.cmp(src, work / src.relative_to(ROOT), shallow=False):
+                raise SystemExit(f"error: {src.relative_to(ROOT)} changed since {work} was made: its mutants "
+                                 "no longer match the code; run the module again")
+    shutil.rmtree(work / "tests")
+    shutil.copytree(ROOT / "tests", work / "tests", ignore=shutil.ignore_patterns("__pycache__"))
+    before = rescore(work)
+    survivors = [name for name, info in before["surviving"].items() if not info["equivalent"]]
+    extra: list[str] = []
+    if sample:
+        left = unchecked_mutants(work)
+        extra = sorted(random.Random(sample_seed).sample(left, min(sample, len(left))))
+    names = survivors + extra
+    seconds = _mutmut_run(work, children, names) if names else 0.0
+    row = {"module": module, "files": MODULES[module][0], "tests": MODULES[module][1],
+           "seconds": round(seconds, 1), "resumed_survivors": len(survivors), **rescore(work)}
+    if extra:
+        row.update(untested_sampled=extra)
+    return row
 
 
 def score(work: Path, stats: dict[str, int], results: str, mutmut: list[str], env: dict[str, str]) -> dict:
@@ -176,20 +256,48 @@ def _row(module: str, row: dict) -> str:
     def pct(v: float | None) -> str:
         return "n/a" if v is None else f"{100 * v:.1f}%"
 
-    return (f"{module:12s} {row['total']:7d} {row['killed'] + row['timeout']:6d} {row['survived']:8d} "
+    line = (f"{module:12s} {row['total']:7d} {row['killed'] + row['timeout']:6d} {row['survived']:8d} "
             f"{row['no_tests']:8d} {pct(row['score']):>6s} {row['equivalent']:5d} "
             f"{pct(row['score_non_equivalent']):>6s} {row.get('seconds', 0):6.0f}")
+    if "sampled" in row:
+        n = row["sampled"] - row["equivalent"]
+        lo, hi = wilson(row["killed"] + row["timeout"] + row["segfault"], n)
+        line += (f"  (sample of {row['sampled']} of {row['population']} mutants, seed {row['sample_seed']}: "
+                 f"non-equivalent score 95 % interval {pct(lo)}-{pct(hi)})")
+    return line
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float | None, float | None]:
+    """The 95 % Wilson score interval of a proportion k / n."""
+    if n <= 0:
+        return None, None
+    p = k / n
+    mid, half = p + z * z / (2 * n), z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return (mid - half) / (1 + z * z / n), (mid + half) / (1 + z * z / n)
 
 
 def rescore(work: Path) -> dict:
     """Score a kept scratch copy (after a run, or while one runs: the mutants tested so far)."""
     mutmut = [sys.executable, "-m", "mutmut"]
-    env = {**os.environ, "WAMIVAL_PROGRESS": "0", "PYTHONPATH": ""}
+    env = _env()
     subprocess.run([*mutmut, "export-cicd-stats"], cwd=work, env=env, capture_output=True, check=False)
-    stats = json.loads((work / "mutants" / "mutmut-cicd-stats.json").read_text())
+    stats_file = work / "mutants" / "mutmut-cicd-stats.json"
+    if not stats_file.exists():
+        tail = (work / "mutmut-run.log").read_text()[-2000:] if (work / "mutmut-run.log").exists() else ""
+        raise RuntimeError(f"mutmut gave no statistics in {work}; the end of its log:\n{tail}")
+    stats = json.loads(stats_file.read_text())
     results = subprocess.run([*mutmut, "results"], cwd=work, env=env, capture_output=True, text=True,
                              check=False).stdout
     return score(work, stats, results, mutmut, env)
+
+
+def _save_row(summary_file: Path, module: str, row: dict) -> None:
+    summary_file.parent.mkdir(parents=True, exist_ok=True)
+    summary = json.loads(summary_file.read_text()) if summary_file.exists() else {}
+    summary[module] = row
+    tmp = summary_file.with_suffix(".tmp")
+    tmp.write_text(json.dumps(summary, indent=1))
+    tmp.replace(summary_file)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -200,12 +308,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--children", type=int, default=1, help="parallel mutmut workers (default 1)")
     parser.add_argument("--keep", action="store_true", help="keep the scratch copies (printed)")
     parser.add_argument("--out", type=Path, default=ROOT / "out" / "mutation")
+    parser.add_argument("--sample", type=int, metavar="N",
+                        help="test a seeded random sample of N mutants per module (an estimate)")
+    parser.add_argument("--sample-seed", type=int, default=0)
+    parser.add_argument("--resume", type=Path, metavar="DIR",
+                        help="copy the current tests/ into a kept scratch copy and rerun its survivors")
     parser.add_argument("--rescore", type=Path, metavar="DIR",
                         help="only score a kept scratch copy of one module (e.g. a run still going)")
     args = parser.parse_args(argv)
-    if args.rescore:
-        row = rescore(args.rescore)
-        print(_row(args.rescore.name, row))
+    if args.rescore or args.resume:
+        row = (resume(args.resume, args.children, args.sample, args.sample_seed) if args.resume
+               else rescore(args.rescore))
+        name = (args.resume or args.rescore).name
+        print(_row(name, row))
+        if args.resume:
+            _save_row(args.out / "summary.json", name, row)
         for name, info in row["surviving"].items():
             print(f"  {'equivalent' if info['equivalent'] else 'SURVIVED  '} {name}: {info['line'][:90]}")
         return 0
@@ -219,16 +336,12 @@ def main(argv: list[str] | None = None) -> int:
     where = Path(tempfile.mkdtemp(prefix="wamival-mutation-"))
     args.out.mkdir(parents=True, exist_ok=True)
     summary_file = args.out / "summary.json"
-    summary = json.loads(summary_file.read_text()) if summary_file.exists() else {}
     print(f"{'module':12s} {'mutants':>7s} {'killed':>6s} {'survived':>8s} {'no tests':>8s} {'score':>6s} "
           f"{'equiv':>5s} {'non-eq':>6s} {'s':>6s}")
     try:
         for module in args.modules or list(MODULES):
-            row = run_module(module, where, args.children)
-            summary[module] = row
-            tmp = summary_file.with_suffix(".tmp")
-            tmp.write_text(json.dumps(summary, indent=1))
-            tmp.replace(summary_file)
+            row = run_module(module, where, args.children, args.sample, args.sample_seed)
+            _save_row(summary_file, module, row)
             print(_row(module, row), flush=True)
     finally:
         if args.keep:

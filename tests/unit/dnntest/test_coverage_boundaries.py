@@ -148,3 +148,131 @@ def test_multisection_edges(wrapper) -> None:
         assert crit.satisfied(crit.condition(f"kmnc:0:0:{section}"), _acts(wrapper, [[value, -1.0]]))[0]
     # -1 lies below the range of unit 1: no section of it
     assert not {c for c in crit.covered_by(_acts(wrapper, [[0.5, -1.0]])) if c.startswith("kmnc:0:1:")}
+
+
+# -- profiling and the DeepGauge conditions, against the definitions by hand -------------------------
+def test_profile_is_the_range_over_every_batch(wrapper) -> None:
+    """The identity network's unit values (pre-activations) are x, relu(x) and the sum of relu(x): the
+    profiled range is their min / max over all inputs, whatever the batch size; the extremes sit in the
+    first and last inputs, so a pass that skips either is seen."""
+    from wamival.dnntest.coverage import profile
+
+    x = np.array([[1.0, -0.5], [0.25, 0.5], [0.5, 0.25], [0.125, 0.75], [0.0, 0.875]], np.float32)
+    relu = np.maximum(x, 0)
+    for batch_size in (1, 2, 256):
+        prof = profile(wrapper, x, batch_size=batch_size)
+        for layer, v in (("0", x), ("2", relu)):
+            np.testing.assert_array_equal(prof.low[layer], v.min(axis=0))
+            np.testing.assert_array_equal(prof.high[layer], v.max(axis=0))
+        np.testing.assert_array_equal(prof.low["4"], [relu.sum(axis=1).min()])
+        np.testing.assert_array_equal(prof.high["4"], [relu.sum(axis=1).max()])
+    one = profile(wrapper, x[:1])
+    np.testing.assert_array_equal(one.low["0"], x[0])
+    with pytest.raises(ValueError, match="^profile inputs must hold at least one input$"):
+        profile(wrapper, x[:0])
+    with pytest.raises(ValueError, match="profile inputs"):
+        profile(wrapper, np.zeros((2, 3), np.float32))
+
+
+def test_profile_per_feature_map_is_the_range_of_the_map_means() -> None:
+    from wamival.dnntest.coverage import profile
+
+    net = nn.Sequential(nn.Conv2d(1, 2, 1), nn.ReLU(), nn.Flatten(), nn.Linear(8, 1))
+    with torch.no_grad():
+        net[0].weight.copy_(torch.tensor([1.0, -2.0]).reshape(2, 1, 1, 1))
+        net[0].bias.zero_()
+    w = ModelWrapper(net.eval(), input_shape=(1, 2, 2), input_range=(-1.0, 1.0))
+    x = np.array([[[[0.5, -0.25], [1.0, 0.0]]], [[[0.0, 0.0], [0.0, 0.5]]]], np.float32)
+    prof = profile(w, x, granularity="feature")
+    means = x.reshape(2, 4).mean(axis=1)  # map 0 = x, map 1 = -2 x (pre-activations)
+    np.testing.assert_allclose(prof.low["0"], [means.min(), (-2 * means).min()])
+    np.testing.assert_allclose(prof.high["0"], [means.max(), (-2 * means).max()])
+    crit = DeepGauge(w, "snac", prof)
+    assert [c.id for c in crit.conditions() if c.layer == "0"] == ["snac:0:0:high", "snac:0:1:high"]
+
+
+def test_deepgauge_conditions_by_kind(tiny_mlp) -> None:
+    """Units 3, 2, 2 per layer: k sections per unit (10 unless given), low and high for nbc, high for
+    snac (the same conditions as nbc's high ones), one per unit for top-k; every condition's kind is
+    its criterion's."""
+    w = ModelWrapper(tiny_mlp, input_shape=(2,), input_range=(-1, 1))
+    prof = Profile("neuron", {n: np.full(u, -1.0) for n, u in (("0", 3), ("2", 2), ("4", 2))},
+                   {n: np.full(u, 1.0) for n, u in (("0", 3), ("2", 2), ("4", 2))})
+    kmnc = DeepGauge(w, "kmnc", prof)
+    assert len(kmnc.conditions()) == 7 * 10 and kmnc.k == 10
+    assert [c.section for c in kmnc.conditions()[:10]] == list(range(10))
+    assert len(DeepGauge(w, "kmnc", prof, k=1).conditions()) == 7
+    nbc, snac = DeepGauge(w, "nbc", prof), DeepGauge(w, "snac", prof)
+    assert [c.id for c in nbc.conditions()[:4]] == ["nbc:0:0:low", "nbc:0:0:high", "nbc:0:1:low",
+                                                    "nbc:0:1:high"]
+    assert len(nbc.conditions()) == 14
+    high = [(c.id.replace("nbc", "snac"), c.layer, c.unit, c.section) for c in nbc.conditions()
+            if c.id.endswith(":high")]
+    assert [(c.id, c.layer, c.unit, c.section) for c in snac.conditions()] == high
+    topk = DeepGauge(w, "topk", prof, top=1)
+    assert [c.id for c in topk.conditions()] == [f"topk:{n}:{u}" for n, k in (("0", 3), ("2", 2), ("4", 2))
+                                                 for u in range(k)]
+    assert [c.unit for c in topk.conditions()] == [0, 1, 2, 0, 1, 0, 1]
+    for crit in (kmnc, nbc, snac, topk):
+        assert {c.criterion for c in crit.conditions()} == {crit.kind}
+    for bad in ({"k": 0}, {"top": 0}):
+        with pytest.raises(ValueError, match="^k and top must be >= 1, got k=.*, top=.*$"):
+            DeepGauge(w, "kmnc", prof, **bad)
+    with pytest.raises(ValueError, match="^DeepGauge kind must be kmnc, nbc, snac or topk, got 'nc'$"):
+        DeepGauge(w, "nc", prof)
+
+
+def test_top_k_on_one_input_is_its_k_largest_units(tiny_mlp) -> None:
+    """One input at a time (a union over many inputs can hide a reversed order): the units it covers
+    are its ``top`` largest values of each layer, by hand; two by default."""
+    from test_coverage import _mlp_values  # the tiny MLP's pre-activations by hand
+
+    w = ModelWrapper(tiny_mlp, input_shape=(2,), input_range=(-1, 1))
+    prof = Profile("neuron", {n: np.zeros(u) for n, u in (("0", 3), ("2", 2), ("4", 2))},
+                   {n: np.ones(u) for n, u in (("0", 3), ("2", 2), ("4", 2))})
+    x = np.array([[0.5, -0.2], [-0.7, 0.4], [0.1, 0.9]], np.float32)
+    vals = _mlp_values(tiny_mlp, x)
+    for top, crit in ((2, DeepGauge(w, "topk", prof)), (1, DeepGauge(w, "topk", prof, top=1))):
+        for i in range(len(x)):
+            acts = w.activations(torch.from_numpy(x[i:i + 1]))
+            want = {f"topk:{n}:{u}" for n, v in zip(("0", "2", "4"), vals, strict=True)
+                    for u in np.argsort(-v[i])[:top]}
+            assert crit.covered_by(acts) == want, (top, i)
+            for c in crit.conditions():
+                got = crit.satisfied(c, acts)
+                assert got.shape == (1,) and bool(got[0]) == (c.id in want), c.id
+
+
+def test_satisfied_is_one_verdict_per_input_for_every_kind(wrapper) -> None:
+    prof = _profile(0.125, 0.5)
+    acts = _acts(wrapper, [[0.0, 0.25], [0.75, 0.25], [0.25, 1.0]])
+    for kind in ("kmnc", "nbc", "snac", "topk"):
+        crit = DeepGauge(wrapper, kind, prof, k=2, top=1)
+        for c in crit.conditions():
+            assert crit.satisfied(c, acts).shape == (3,), (kind, c.id)
+    snac = DeepGauge(wrapper, "snac", prof)
+    assert snac.satisfied(snac.condition("snac:0:0:high"), acts).tolist() == [False, True, False]
+
+
+def test_multisection_of_a_zero_width_range(wrapper) -> None:
+    """A unit that took one value while profiled: that value is its top section (closed at the top),
+    any other value none, and no division by zero is reported (warnings are errors here)."""
+    prof = Profile("neuron", {"0": np.array([0.25, 0.0]), "2": np.array([0.25, 0.0]), "4": np.array([0.0])},
+                   {"0": np.array([0.25, 1.0]), "2": np.array([0.25, 1.0]), "4": np.array([2.0])})
+    crit = DeepGauge(wrapper, "kmnc", prof, k=4)
+    on = crit.covered_by(_acts(wrapper, [[0.25, -1.0]]))
+    assert {c for c in on if c.startswith("kmnc:0:0:")} == {"kmnc:0:0:3"}
+    off = crit.covered_by(_acts(wrapper, [[0.25 + STEP, -1.0], [0.25 - STEP, -1.0]]))
+    assert not {c for c in off if c.startswith("kmnc:0:0:")}
+    assert crit.requirements(crit.condition("kmnc:0:0:3")) == "zero-width profiled range"
+    assert crit.alternatives(crit.condition("kmnc:0:0:3")) == "zero-width profiled range"
+
+
+def test_a_reference_value_of_exactly_zero_is_not_positive_for_sign_sign(mixing) -> None:
+    """The mirror case: the reference has x0 = 0 (unit 0 of layer 0 not positive), the test 0.5 > 0:
+    a sign change, and both decisions change sign (0 -> 0.5, -0.25 -> 0.25)."""
+    crit = MCDC(mixing, "ss", granularity="neuron")
+    ref, test = _ref(mixing, [0.0, 0.5], 1), _acts(mixing, [[0.5, 0.5]])
+    for cid in ("ss:0[0]->2[0]", "ss:0[0]->2[1]"):
+        assert crit.satisfied(crit.condition(cid), test, ref).tolist() == [True], cid
+    assert crit.covered_by(test, ref) == {"ss:0[0]->2[0]", "ss:0[0]->2[1]"}

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from wamival.dnntest.coverage import Misclassification, make_criterion, profile
+from wamival.dnntest.coverage import MCDC, Misclassification, make_criterion, profile
 from wamival.dnntest.model import ModelWrapper
 
 NAMES = ("0", "2", "4")
@@ -191,3 +191,175 @@ def test_feature_map_coverage_requirement_is_sound_on_the_tiny_cnn(tiny_cnn) -> 
             met += int(inside.sum())
             assert np.all(crit.satisfied(cond, acts)[inside]), cond.id
     assert met > 0
+
+
+# -- the requirement sets by definition, case by case ------------------------------------------------
+from test_coverage_boundaries import _net as _identity_net  # noqa: E402  (x -> I x -> ReLU -> A x + b -> ...)
+
+
+def _bounds(req) -> list[tuple[float, float]]:
+    return [(float(lo), float(hi)) for lo, hi in zip(req.low, req.high, strict=True)]
+
+
+def _key(reqs) -> list[tuple]:
+    return [(r.layer, r.units.tolist(), _bounds(r), r.lazy) for r in reqs]
+
+
+def test_deepgauge_requirements_by_definition() -> None:
+    from wamival.dnntest.coverage import DeepGauge, Profile
+
+    w = _identity_net([[1.0, 0.0], [0.0, 1.0]], [0.0, 0.0])
+    prof = Profile("neuron", {"0": np.array([0.0, 3000.0]), "2": np.zeros(2), "4": np.zeros(1)},
+                   {"0": np.array([1.0, 3001.0]), "2": np.ones(2), "4": np.ones(1)})
+    kmnc = DeepGauge(w, "kmnc", prof, k=4)
+    (req,) = kmnc.requirements(kmnc.condition("kmnc:0:0:2"))
+    assert req.layer == "0" and req.units.tolist() == [0]
+    np.testing.assert_allclose(_bounds(req), [(0.5 + 0.25e-3, 0.75 - 0.25e-3)])
+    nbc = DeepGauge(w, "nbc", prof)
+    for unit, lo, hi in ((0, 0.0, 1.0), (1, 3000.0, 3001.0)):
+        (low_req,) = nbc.requirements(nbc.condition(f"nbc:0:{unit}:low"))
+        (high_req,) = nbc.requirements(nbc.condition(f"nbc:0:{unit}:high"))
+        (snac_req,) = DeepGauge(w, "snac", prof).requirements(DeepGauge(w, "snac", prof).condition(
+            f"snac:0:{unit}:high"))
+        (below, top), = _bounds(low_req)
+        assert below == -np.inf and lo - 1e-5 * max(1.0, lo) <= top < lo  # just below the range
+        # the float32 value at that bound is still below the range (a margin relative to |low|)
+        assert np.float32(top) < np.float32(lo)
+        assert _bounds(high_req) == _bounds(snac_req) == [(hi, np.inf)]
+    topk = DeepGauge(w, "topk", prof, top=1)
+    assert topk.requirements(topk.condition("topk:0:0")) == "top-k needs the reference activations"
+    ref = w.activations(torch.tensor([[0.75, 0.25]]))
+    (req,) = topk.requirements(topk.condition("topk:0:1"), ref)
+    assert req.units.tolist() == [1] and _bounds(req) == [(0.75, np.inf)]  # above unit 0 at the reference
+    # top = 1 and a layer of two units: one other unit, which is exactly ``top`` of them (not fewer)
+    (req,) = topk.requirements(topk.condition("topk:2:0"), ref)
+    assert _bounds(req) == [(0.25, np.inf)]
+    assert DeepGauge(w, "topk", prof, top=2).requirements(topk.condition("topk:2:0"), ref) == (
+        "the layer has no more than k units: always covered")
+    wide = DeepGauge(_identity_net([[1.0, 0.0], [0.0, 1.0]], [0.0, 0.0]), "topk", Profile(
+        "neuron", {"0": np.zeros(2), "2": np.zeros(2), "4": np.zeros(1)},
+        {"0": np.ones(2), "2": np.ones(2), "4": np.ones(1)}), top=1)
+    assert _bounds(wide.requirements(wide.condition("topk:0:0"), ref)[0]) == [(0.25, np.inf)]
+
+
+def test_sign_sign_requirements_when_the_reference_sits_on_zero() -> None:
+    """Reference x = (0, 0.5): unit 0 of layer 0 is exactly 0, which is not positive, so flipping it
+    means making it > 0; decision 2[1] = 0 + 0.5 - 0.5 = 0 exactly must become > 0 too (ss, ds)."""
+    w = _identity_net([[1.0, 0.0], [1.0, 1.0]], [0.0, -0.5])
+    ref = w.activations(torch.tensor([[0.0, 0.5]]))
+    ss = make_criterion("ss", w, granularity="neuron")
+    flip, keep, decision = ss.requirements(ss.condition("ss:0[0]->2[1]"), ref)
+    assert _bounds(flip) == [(0.0, np.inf)] and keep.units.tolist() == [1] and keep.lazy
+    assert _bounds(keep) == [(0.0, np.inf)]  # unit 1 = 0.5 > 0 stays positive
+    assert _bounds(decision) == [(0.0, np.inf)]
+    ds = MCDC(w, "ds", granularity="neuron", distance=0.25)
+    cond, keep, decision = ds.requirements(ds.condition("ds:0[0]->2[1]"), ref)
+    assert _bounds(cond) == [(-0.25, 0.0)]  # stays non-positive, within the distance
+    assert keep.units.tolist() == [1] and keep.lazy and _bounds(keep) == [(0.0, np.inf)]
+    assert _bounds(decision) == [(0.0, np.inf)]
+    (only,) = ss.alternatives(ss.condition("ss:0[0]->2[1]"), ref)
+    assert _key(only) == _key(ss.requirements(ss.condition("ss:0[0]->2[1]"), ref))
+
+
+def test_sign_sign_requirements_for_positive_and_negative_units() -> None:
+    """Reference x = (0.5, -0.25): layer 0 is (0.5, -0.25); decisions 2 = (0.5, 0.5 + 0 - 0.75 = -0.25)."""
+    w = _identity_net([[1.0, 0.0], [1.0, 1.0]], [0.0, -0.75])
+    ref = w.activations(torch.tensor([[0.5, -0.25]]))
+    ss = make_criterion("ss", w, granularity="neuron")
+    flip, keep, decision = ss.requirements(ss.condition("ss:0[0]->2[1]"), ref)
+    assert _bounds(flip) == [(-np.inf, 0.0)]  # positive unit: flip = make it <= 0
+    assert _bounds(keep) == [(-np.inf, 0.0)]  # the negative unit stays non-positive
+    assert _bounds(decision) == [(0.0, np.inf)]  # -0.25 must become positive
+    flip, keep, decision = ss.requirements(ss.condition("ss:0[1]->2[1]"), ref)
+    assert _bounds(flip) == [(0.0, np.inf)] and _bounds(keep) == [(0.0, np.inf)]
+    assert _bounds(ss.requirements(ss.condition("ss:0[0]->2[0]"), ref)[-1]) == [(-np.inf, 0.0)]
+    ds = MCDC(w, "ds", granularity="neuron", distance=0.125)
+    (cond, keep, decision), = ds.alternatives(ds.condition("ds:0[1]->2[1]"), ref)
+    assert _bounds(cond) == [(-0.375, -0.125)] and _bounds(keep) == [(0.0, np.inf)]
+    with pytest.raises(ValueError, match="^MC/DC requirements need the reference activations$"):
+        ss.requirements(ss.condition("ss:0[0]->2[1]"))
+    with pytest.raises(ValueError, match="^MC/DC conditions are met by pairs of inputs: pass the reference "
+                                         "activations$"):
+        ss.satisfied(ss.condition("ss:0[0]->2[1]"), ref)
+
+
+@pytest.mark.parametrize("d_row", [[0.5, 0.0], [0.125, 0.0], [0.0, 0.0]])
+def test_value_change_alternatives_for_each_sign_of_the_decision(d_row: list[float]) -> None:
+    """Decision 2[0] = x0 + 0 x1 - 0.25 at the reference: 0.25 (> 0), -0.125 (< 0, |d| < 1) or -0.25.
+    sigma = 2: growing is |d2| >= 2 |d| on the same side, shrinking |d2| <= |d| / 2."""
+    w = _identity_net([[1.0, 0.0], [0.0, 1.0]], [-0.25, 0.0])
+    ref = w.activations(torch.tensor([d_row]))
+    d = d_row[0] - 0.25
+    sv = MCDC(w, "sv", granularity="neuron", value_ratio=2.0)
+    grow, shrink = sv.alternatives(sv.condition("sv:0[0]->2[0]"), ref)
+    want_grow = (2 * d, np.inf) if d > 0 else (-np.inf, 2 * d)
+    want_shrink = (0.0, d / 2) if d > 0 else (d / 2, 0.0)
+    assert _bounds(grow[-1]) == [want_grow] and _bounds(shrink[-1]) == [want_shrink]
+    dv = MCDC(w, "dv", granularity="neuron", value_ratio=2.0, distance=0.25)
+    assert len(dv.alternatives(dv.condition("dv:0[0]->2[0]"), ref)) == 2
+
+
+def test_value_change_from_a_decision_of_exactly_zero_is_undefined() -> None:
+    w = _identity_net([[1.0, 0.0], [0.0, 1.0]], [-0.25, 0.0])
+    ref = w.activations(torch.tensor([[0.25, 0.5]]))  # decision 2[0] = 0.25 - 0.25 = 0
+    for kind in ("sv", "dv"):
+        crit = make_criterion(kind, w, granularity="neuron")
+        cond = crit.condition(f"{kind}:0[0]->2[0]")
+        reason = "value change undefined: the decision unit is exactly 0 at the reference"
+        assert crit.requirements(cond, ref) == reason
+        assert crit.alternatives(cond, ref) == reason
+
+
+def test_sign_change_criteria_have_one_alternative(tiny_mlp) -> None:
+    wrapper = ModelWrapper(tiny_mlp, input_shape=(2,), input_range=(-1.0, 1.0))
+    ref = wrapper.activations(torch.tensor([[0.5, -0.2]]))
+    for kind in ("ss", "ds"):
+        crit = make_criterion(kind, wrapper, granularity="neuron")
+        for cond in crit.conditions():
+            (only,) = crit.alternatives(cond, ref)
+            assert _key(only) == _key(crit.requirements(cond, ref)), cond.id
+
+
+def test_feature_map_alternatives_use_the_reference(tiny_cnn) -> None:
+    """Per feature map the NC requirement weights the neurons active at the reference, so the one
+    alternative of the default ``alternatives`` is the requirement from that reference."""
+    wrapper = ModelWrapper(tiny_cnn, input_shape=(1, 6, 6))
+    crit = make_criterion("nc", wrapper, granularity="feature", threshold=0.05)
+    x = torch.rand(2, 1, 6, 6, generator=torch.Generator().manual_seed(3))
+    for i in range(2):
+        ref = wrapper.activations(x[i:i + 1])
+        cond = crit.conditions()[0]
+        (alt,), (req,) = crit.alternatives(cond, ref), crit.requirements(cond, ref)
+        np.testing.assert_array_equal(alt[0].weights, req.weights)
+    refs = [wrapper.activations(x[i:i + 1]) for i in range(2)]
+    assert not np.array_equal(crit.requirements(cond, refs[0])[0].weights,
+                              crit.requirements(cond, refs[1])[0].weights), "the two references look alike"
+
+
+def test_misclassification_against_a_reference_per_row(tiny_mlp) -> None:
+    """Each test row against its own reference row (labels by hand): the condition is one arg-max
+    change of the output layer, not of a hidden layer's."""
+    wrapper = ModelWrapper(tiny_mlp, input_shape=(2,), input_range=(-1.0, 1.0))
+    crit = Misclassification(wrapper)
+    (cond,) = crit.conditions()
+    assert (cond.criterion, cond.unit) == ("misclassify", -1)
+    rng = np.random.default_rng(11)
+    x, r = (rng.uniform(-1, 1, (300, 2)).astype(np.float32) for _ in range(2))
+    vals_x, vals_r = _values(tiny_mlp, x), _values(tiny_mlp, r)
+    want = vals_x["4"].argmax(axis=1) != vals_r["4"].argmax(axis=1)
+    hidden = vals_x["2"].argmax(axis=1) != vals_r["2"].argmax(axis=1)
+    assert want.any() and not want.all() and (want != hidden).any(), "inputs that cannot tell"
+    acts, ref = wrapper.activations(torch.from_numpy(x)), wrapper.activations(torch.from_numpy(r))
+    assert crit.satisfied(cond, acts, ref).tolist() == want.tolist()
+    with pytest.raises(ValueError, match="^misclassification needs the reference activations$"):
+        crit.satisfied(cond, acts)
+    assert crit.requirements(cond, ref) == "misclassification is a margin, not a bound on one unit"
+
+
+def test_coverage_of_no_conditions_is_zero() -> None:
+    from wamival.dnntest.coverage import Coverage
+
+    record = Coverage("ss", {}, set(), set())
+    assert (record.total, record.ratio) == (0, 0.0)
+    assert record.to_dict() == {"criterion": "ss", "overall": {"covered": 0, "total": 0, "ratio": 0.0},
+                                "per_layer": {}}
