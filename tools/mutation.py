@@ -243,7 +243,11 @@ def score(work: Path, stats: dict[str, int], results: str, mutmut: list[str], en
     judged = killed + stats["survived"] + stats["no_tests"] + stats["suspicious"]
     surviving = [line.strip().split(":")[0] for line in results.splitlines()
                  if line.strip().endswith(("survived", "no tests"))]
-    lines = {name: _changed_line(work, mutmut, env, name) for name in surviving}
+    cache_file = work / "changed-lines.json"  # a mutant's diff never changes: ask mutmut once per name
+    known = json.loads(cache_file.read_text()) if cache_file.exists() else {}
+    lines = {name: known[name] if name in known else _changed_line(work, mutmut, env, name)
+             for name in surviving}
+    cache_file.write_text(json.dumps({**known, **lines}))
     equivalent = {name: reason for name, line in lines.items() if (reason := equivalent_reason(line))}
     rest = judged - len(equivalent)
     return {**stats, "score": killed / judged if judged else None, "equivalent": len(equivalent),
