@@ -73,7 +73,8 @@ MODULES: dict[str, tuple[list[str], list[str]]] = {
     "distance": (["src/wamival/validate/distance.py"],
                  ["tests/unit/validate/test_distance.py", "tests/unit/validate/test_distance_contracts.py"]),
     "adversary": (["src/wamival/validate/adversary.py"],
-                  ["tests/unit/validate/test_adversary_budget.py", "tests/unit/validate/test_replay.py"]),
+                  ["tests/unit/validate/test_adversary_budget.py",
+                   "tests/unit/validate/test_adversary_strategies.py", "tests/unit/validate/test_replay.py"]),
     "replay": (["src/wamival/validate/replay.py"], ["tests/unit/validate/test_replay.py"]),
 }
 
