@@ -25,14 +25,14 @@ run in it. The summary (JSON) goes to ``out/mutation/summary.json``.
 
 For the modules that take hours, ``--sample N`` tests a seeded uniform random sample of N of the
 module's mutants (the score is then an estimate; its 95 % Wilson interval is printed). ``--resume DIR``
-copies the current ``tests/`` into a kept scratch copy and reruns only its survivors there (killed
-mutants stay killed when tests are added; the mutated files must be unchanged).
+copies the current ``src/`` and ``tests/`` into a kept scratch copy and reruns only its survivors there
+(killed mutants stay killed when tests are added; mutmut resets the mutants of functions changed since,
+which ``--sample N`` then samples with the mutants a cut run left untested).
 """
 
 from __future__ import annotations
 
 import argparse
-import filecmp
 import json
 import math
 import os
@@ -163,13 +163,7 @@ def _env(work: Path | None = None) -> dict[str, str]:
 
 def all_mutant_names(work: Path) -> list[str]:
     """Generate the mutants of a scratch copy (mutmut's own generation step, no test run) and list them."""
-    script = ("from pathlib import Path\n"
-              "from mutmut.__main__ import create_mutants, store_lines_covered_by_tests\n"
-              "from mutmut.utils.file_utils import copy_also_copy_files, copy_src_dir, setup_source_paths\n"
-              "Path('mutants').mkdir(exist_ok=True)\n"
-              "copy_src_dir(); copy_also_copy_files(); setup_source_paths(); store_lines_covered_by_tests()\n"
-              "create_mutants(1)\n")
-    subprocess.run([sys.executable, "-c", script], cwd=work, env=_env(), check=True, capture_output=True)
+    _generate(work)
     names: list[str] = []
     for meta in sorted((work / "mutants").rglob("*.meta")):
         names += sorted(json.loads(meta.read_text())["exit_code_by_key"])
@@ -209,22 +203,34 @@ def unchecked_mutants(work: Path) -> list[str]:
     return names
 
 
+def _generate(work: Path) -> None:
+    """mutmut's mutant generation step alone (no test run): new or changed functions get new mutants
+    (untested), unchanged ones keep their results."""
+    script = ("from pathlib import Path\n"
+              "from mutmut.__main__ import create_mutants, store_lines_covered_by_tests\n"
+              "from mutmut.utils.file_utils import copy_also_copy_files, copy_src_dir, setup_source_paths\n"
+              "Path('mutants').mkdir(exist_ok=True)\n"
+              "copy_src_dir(); copy_also_copy_files(); setup_source_paths(); store_lines_covered_by_tests()\n"
+              "create_mutants(1)\n")
+    subprocess.run([sys.executable, "-c", script], cwd=work, env=_env(), check=True, capture_output=True)
+
+
 def resume(work: Path, children: int, sample: int | None = None, sample_seed: int = 0) -> dict[str, object]:
-    """Copy the current tests into a kept scratch copy and rerun its survivors (and, with ``sample``, a
-    seeded random sample of the mutants a cut run left untested)."""
+    """Copy the current ``src/`` and ``tests/`` into a kept scratch copy, and rerun its survivors (and,
+    with ``sample``, a seeded random sample of its untested mutants: those of a run cut short, and those
+    of functions changed since, which mutmut resets)."""
     module = work.name
     if module not in MODULES:
         raise SystemExit(f"error: {work} is not a scratch copy of a module (its name must be one of "
                          f"{', '.join(MODULES)})")
-    for pattern in MODULES[module][0]:
-        for src in ROOT.glob(pattern):
-            if not filecmp.cmp(src, work / src.relative_to(ROOT), shallow=False):
-                raise SystemExit(f"error: {src.relative_to(ROOT)} changed since {work} was made: its mutants "
-                                 "no longer match the code; run the module again")
-    shutil.rmtree(work / "tests")
-    shutil.copytree(ROOT / "tests", work / "tests", ignore=shutil.ignore_patterns("__pycache__"))
-    before = rescore(work)
-    survivors = [name for name, info in before["surviving"].items() if not info["equivalent"]]
+    for part in ("src", "tests"):
+        shutil.rmtree(work / part)
+        shutil.copytree(ROOT / part, work / part, ignore=shutil.ignore_patterns("__pycache__"))
+    _generate(work)
+    results = subprocess.run([sys.executable, "-m", "mutmut", "results"], cwd=work, env=_env(),
+                             capture_output=True, text=True, check=False).stdout
+    survivors = [line.strip().split(":")[0] for line in results.splitlines()
+                 if line.strip().endswith(("survived", "no tests"))]
     extra: list[str] = []
     if sample:
         left = unchecked_mutants(work)
@@ -317,7 +323,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="test a seeded random sample of N mutants per module (an estimate)")
     parser.add_argument("--sample-seed", type=int, default=0)
     parser.add_argument("--resume", type=Path, metavar="DIR",
-                        help="copy the current tests/ into a kept scratch copy and rerun its survivors")
+                        help="copy the current src/ and tests/ into a kept scratch copy; rerun its survivors")
     parser.add_argument("--rescore", type=Path, metavar="DIR",
                         help="only score a kept scratch copy of one module (e.g. a run still going)")
     args = parser.parse_args(argv)
