@@ -12,15 +12,16 @@ One run measures, on the same frames and under the same load:
 - for each CNN: GFLOP/s (multiply-adds x 2 per window, counted from the layers, times the windows it
   ran on, over the seconds of the network alone) as a fraction of this machine's GEMM rate in the same
   precision (a square matmul timed in the same run with the same threads);
-- optionally (``--backends``) each CNN on a fixed batch under eager PyTorch, TorchScript freezing
-  and ``torch.compile``, the measurement behind the choice of the inference path.
+- optionally (``--backends``) each CNN on a fixed batch under the package's path, eager autocast,
+  TorchScript freezing and ``torch.compile``, the measurement behind the choice of the inference path;
+  (``--batch-sweep``) the package's networks at several batch sizes, behind ``cnn.batch_size``.
 
 Every figure is the median of the timed frames (``--timed``, >= 5 by default) after the warm-up, with
 the min-max spread. The last line is ``full pipeline: X Mpx/s = R x the reference baseline`` for the
 last preset and precision.
 
     python bench/detect_throughput.py [--presets default,wpafb] [--timed 5] [--precisions fp32,bf16]
-        [--threads 2] [--backends]
+        [--threads 2] [--backends] [--batch-sweep]
 """
 
 from __future__ import annotations
@@ -192,43 +193,93 @@ def median_bench(shape: tuple[int, int], n: int = 5, repeat: int = 5) -> tuple[l
     return ours, time.perf_counter() - t0
 
 
+def _timed_calls(f, x, repeat: int) -> tuple[list[float], float]:
+    """Milliseconds of ``repeat`` calls of ``f(x)`` after 2 warm-up calls, and the first call's seconds."""
+    t0 = time.perf_counter()
+    f(x)
+    first = time.perf_counter() - t0
+    f(x)
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        f(x)
+        times.append(1e3 * (time.perf_counter() - t0))
+    return times, first
+
+
 def backend_table(precisions: list[str], repeat: int = 5) -> None:
-    """Each CNN on one fixed batch: eager (the package's path), TorchScript freeze, torch.compile."""
+    """Each CNN on one fixed batch: the package's path against the alternatives of issue 11.
+
+    fp32: the trained network (the package), TorchScript freeze, ``torch.compile``. bf16: the
+    package's fused oneDNN chain, the folded channels-last network under autocast, TorchScript freeze
+    and ``torch.compile`` (inductor, weights frozen) of the folded network with bfloat16 weights.
+    """
+    import torch
+    import torch._inductor.config as inductor_config
+
+    from wamival.detect.inference import InferenceNets, fold_batch_norm
+    from wamival.detect.models import load_default_models
+
+    inductor_config.freezing = True
+    models = load_default_models()
+    rng = np.random.default_rng(0)
+    print("CNN backends on a fixed batch (median [min-max] ms of", repeat, "calls after 2 warm-up calls)")
+    for name, net, batch in (("N_dr", "dr", 512), ("N_lp", "lp", 64)):
+        size = getattr(models, net).window
+        x8 = rng.integers(0, 256, (batch, models.n_previous + 1, size, size), dtype=np.uint8)
+        x = (torch.from_numpy(x8).float() / 255.0).contiguous(memory_format=torch.channels_last)
+        grey = torch.from_numpy(x8).to(torch.bfloat16).contiguous(memory_format=torch.channels_last)
+        for precision in precisions:
+            package = InferenceNets(models, precision=precision, device="cpu")._net(net)
+            if precision == "fp32":
+                plain, x_plain = package, x
+                candidates = [("package (eager)", package, x)]
+            else:
+                folded = fold_batch_norm(getattr(models, net).layers).to(memory_format=torch.channels_last)
+                plain, x_plain = copy.deepcopy(folded).to(torch.bfloat16), x.to(torch.bfloat16)
+
+                def autocast(t, folded=folded):
+                    with torch.autocast("cpu", dtype=torch.bfloat16):
+                        return folded(t)
+
+                candidates = [("package (oneDNN)", package, grey), ("autocast eager", autocast, x)]
+            with torch.inference_mode():
+                scripted = torch.jit.freeze(torch.jit.trace(copy.deepcopy(plain).eval(), x_plain))
+                compiled = torch.compile(copy.deepcopy(plain))
+                candidates += [("torchscript", scripted, x_plain), ("torch.compile", compiled, x_plain)]
+                for label, f, inp in candidates:
+                    times, first = _timed_calls(f, inp, repeat)
+                    print(f"  {name} {precision} batch {batch} {label:17s} {spread(times)} ms  (first call "
+                          f"{first:.1f} s)", flush=True)
+
+
+def batch_sweep(precision: str, repeat: int = 5) -> None:
+    """The package's networks over a fixed set of windows in batches of several sizes (cnn.batch_size)."""
     import torch
 
     from wamival.detect.inference import InferenceNets
     from wamival.detect.models import load_default_models
 
     models = load_default_models()
+    nets = InferenceNets(models, precision=precision, device="cpu")
     rng = np.random.default_rng(0)
-    print("CNN backends on a fixed batch (median [min-max] ms of", repeat, "calls after 2 warm-up calls)")
-    for name, net, batch in (("N_dr", "dr", 1024), ("N_lp", "lp", 256)):
+    print(f"batch size, {precision} (median [min-max] ms for all windows, {repeat} repeats, interleaved)")
+    plan = (("dr", 2048, (64, 128, 256, 512, 1024, 2048)), ("lp", 256, (16, 32, 64, 128, 256)))
+    for net, total, sizes in plan:
         size = getattr(models, net).window
-        x8 = rng.integers(0, 256, (batch, models.n_previous + 1, size, size), dtype=np.uint8)
-        x = (torch.from_numpy(x8).float() / 255.0).contiguous(memory_format=torch.channels_last)
-        for precision in precisions:
-            nets = InferenceNets(models, precision=precision, device="cpu")
-            prepared = nets._net(net)
-            autocast = precision == "bf16"
-
-            def call(f, x=x, autocast=autocast):
-                with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
-                    return f(x)
-
-            with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
-                scripted = torch.jit.freeze(torch.jit.trace(copy.deepcopy(prepared).eval(), x))
-            compiled = torch.compile(copy.deepcopy(prepared))
-            for label, f in (("eager", prepared), ("torchscript", scripted), ("torch.compile", compiled)):
-                t0 = time.perf_counter()
-                call(f)
-                first = time.perf_counter() - t0
-                call(f)
-                times = []
-                for _ in range(repeat):
+        x8 = rng.integers(0, 256, (total, models.n_previous + 1, size, size), dtype=np.uint8)
+        run = nets.dr_prob if net == "dr" else nets.lp_heatmaps
+        times: dict[int, list[float]] = {b: [] for b in sizes}
+        with torch.inference_mode():
+            for b in sizes:
+                run(x8, batch_size=b)
+            for _ in range(repeat):
+                for b in sizes:
                     t0 = time.perf_counter()
-                    call(f)
-                    times.append(1e3 * (time.perf_counter() - t0))
-                print(f"  {name} {precision} {label:14s} {spread(times)} ms  (first call {first:.1f} s)")
+                    run(x8, batch_size=b)
+                    times[b].append(1e3 * (time.perf_counter() - t0))
+        for b in sizes:
+            print(f"  N_{net} {total} windows in batches of {b:4d}: {spread(times[b])} ms")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -240,6 +291,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--backends", action="store_true", help="also time the CNN backends (eager, "
                     "TorchScript, torch.compile) on a fixed batch")
+    ap.add_argument("--batch-sweep", action="store_true", help="also time the package's networks at "
+                    "several batch sizes (cnn.batch_size)")
     ap.add_argument("--reference-max-mpx", type=float, default=25.0,
                     help="run the baseline on a central crop of at most this many Mpx (its SIFT doubles "
                          "the frame first: a full 120 Mpx frame needs well over 10 GB)")
@@ -267,6 +320,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"CNN cost per window: N_dr {flop['dr'] / 1e6:.1f} MFLOP, N_lp {flop['lp'] / 1e6:.1f} MFLOP")
     if args.backends:
         backend_table(precisions)
+    if args.batch_sweep:
+        for precision in precisions:
+            batch_sweep(precision)
     summary = []
     for name in args.presets.split(","):
         scene = make_scene(name, seed=args.seed, frames=warm + args.timed)

@@ -145,38 +145,37 @@ def border_median(aligned: np.ndarray, background: np.ndarray, valid: np.ndarray
         for x0 in range(0, w, t):
             y1, x1 = min(y0 + t, h), min(x0 + t, w)
             tile_valid = valid[y0:y1, x0:x1]
-            if tile_valid.all():
+            # only the pixels outside the all-frames region can become valid: map just those back
+            outside = np.flatnonzero(~tile_valid)
+            if outside.size == 0:
                 continue
-            ys, xs = np.mgrid[y0:y1, x0:x1]
-            pts = np.stack([xs.ravel(), ys.ravel(), np.ones(xs.size)]).astype(np.float64)
-            covered = np.empty((n, pts.shape[1]), dtype=bool)
+            tw = x1 - x0
+            pts = np.stack([x0 + outside % tw, y0 + outside // tw, np.ones(outside.size, np.int64)])
+            pts = pts.astype(np.float64)
+            covered = np.empty((n, outside.size), dtype=bool)
             for k, hom in enumerate(older_from_cur):
                 q = hom @ pts
                 x, y = q[0] / q[2], q[1] / q[2]
                 covered[k] = (q[2] > 0) & (x >= 1) & (x <= w - 2) & (y >= 1) & (y <= h - 2)
             count = covered.sum(axis=0)
-            new = ~tile_valid.ravel() & (count >= min_frames)
-            if not new.any():
+            keep = count >= min_frames
+            if not keep.any():
                 continue
-            cov = covered[:, new]
-            vals = np.where(cov, aligned[:, y0:y1, x0:x1].reshape(n, -1)[:, new], np.uint16(0xFFFF))
+            new = outside[keep]
+            cov = covered[:, keep]
+            rows, cols = y0 + new // tw, x0 + new % tw
+            vals = np.where(cov, aligned[:, rows, cols], np.uint16(0xFFFF))
             vals = np.sort(vals.astype(np.uint16), axis=0)
-            c = count[new]
+            c = count[keep]
             lo = np.take_along_axis(vals, ((c - 1) // 2)[None], axis=0)[0]
             hi = np.take_along_axis(vals, (c // 2)[None], axis=0)[0]
             med = ((lo + hi) >> 1).astype(np.uint8)
-            bg_tile = background[y0:y1, x0:x1].reshape(-1)
-            bg_tile[new] = med
-            background[y0:y1, x0:x1] = bg_tile.reshape(y1 - y0, x1 - x0)
-            flat_valid = tile_valid.ravel().copy()
-            flat_valid[new] = True
-            valid[y0:y1, x0:x1] = flat_valid.reshape(y1 - y0, x1 - x0)
+            background[rows, cols] = med
+            valid[rows, cols] = True
             for k in range(n):
-                fill = np.flatnonzero(new)[~cov[k]]
-                if fill.size:
-                    tile = aligned[k, y0:y1, x0:x1].reshape(-1).copy()
-                    tile[fill] = med[~cov[k]]
-                    aligned[k, y0:y1, x0:x1] = tile.reshape(y1 - y0, x1 - x0)
+                fill = ~cov[k]
+                if fill.any():
+                    aligned[k, rows[fill], cols[fill]] = med[fill]
 
 
 def _median3(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:

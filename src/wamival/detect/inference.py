@@ -7,17 +7,24 @@ generator and the adversary (which need gradients and batch-norm layers).
   detections are bit for bit those the adversary and the DNN test generator reason about, and those
   of the code before this module (the golden campaign fixture).
 - ``precision="bf16"`` runs a prepared copy: every batch norm that follows a convolution or a linear
-  layer is folded into that layer's weight and bias (computed in float64), tensors are channels-last
-  (NHWC, the layout oneDNN's convolutions are fastest on), and the convolutions and linear layers run
-  under bfloat16 autocast (AVX-512 BF16 or AMX tiles on a CPU, tensor cores on a GPU); softmax and
-  sigmoid are taken in float32.
+  layer is folded into that layer's weight and bias (computed in float64) and the layers run in
+  bfloat16 (AVX-512 BF16 or AMX tiles on a CPU, tensor cores on a GPU); softmax and sigmoid are
+  taken in float32. On a CPU the folded chain runs as oneDNN primitives (:class:`OneDNNChain`): the
+  weights are reordered once into oneDNN's blocked layout, each ReLU is fused into the convolution or
+  linear layer before it (a post-op, not a second pass over memory), activations stay channels-last
+  (NHWC), the first linear layer's weight is permuted once so that flattening an NHWC map is a view,
+  and the 1/255 grey-level scale is folded into the first convolution, so uint8 windows enter as
+  bfloat16 integers (exact: bfloat16 holds 0..256). Elsewhere (a GPU; a user's network that is not a
+  plain conv / ReLU / max-pool / linear chain) the folded copy runs channels-last under bfloat16
+  autocast.
 - ``device="cuda"`` moves the networks to the GPU; windows go there as uint8 and are scaled there.
 
 The choice is by measurement (``bench/detect_throughput.py --backends``, BENCHMARKS.md "CNN
-inference"): eager PyTorch with these changes against TorchScript freezing and ``torch.compile``.
-``torch.compile`` was not kept: it compiles for each new batch size (the number of candidates changes
-every frame; BENCHMARKS.md "CNN inference" has the compile times), needs a C++ compiler at run time,
-and every worker process would pay that again.
+inference"): the oneDNN chain against eager autocast, TorchScript freezing and ``torch.compile``
+(inductor with weight freezing). ``torch.compile`` reached the oneDNN chain's speed (it emits the same
+fused oneDNN calls) but not more, compiles for 13-60 s per network and batch size (the number of
+candidates changes every frame; BENCHMARKS.md has the compile times), needs a C++ compiler at run
+time, and every worker process would pay that again, so it was not kept.
 
 >>> import numpy as np
 >>> from wamival.detect.cnn import DetectionRefinementNet, LocationPredictionNet
@@ -48,6 +55,8 @@ __all__ = [
     "fold_batch_norm",
     "inference_nets",
     "InferenceNets",
+    "OneDNNChain",
+    "onednn_available",
     "resolve_device",
 ]
 
@@ -134,6 +143,123 @@ def _folded(layer: nn.Conv2d | nn.Linear, bn: nn.BatchNorm1d | nn.BatchNorm2d) -
     return fused
 
 
+def onednn_available() -> bool:
+    """Whether this PyTorch has the oneDNN fused convolution / linear primitives :class:`OneDNNChain` uses."""
+    return bool(torch.backends.mkldnn.is_available()
+                and hasattr(torch.ops.mkldnn, "_convolution_pointwise")
+                and hasattr(torch.ops.mkldnn, "_linear_pointwise")
+                and hasattr(torch._C._nn, "mkldnn_reorder_conv2d_weight"))
+
+
+class OneDNNChain(nn.Module):
+    """A folded conv / ReLU / max-pool / flatten / linear chain as fused bfloat16 oneDNN primitives.
+
+    Convention: the input is (B, C, S, S) **unscaled** grey levels (0..255) as bfloat16, channels-last;
+    the output is the chain's logits as bfloat16, for ``chain(x * input_scale)``.
+
+    Parameters
+    ----------
+    chain : nn.Sequential
+        Batch norm already folded (:func:`fold_batch_norm`), in eval mode; only Conv2d (numeric
+        padding), ReLU, MaxPool2d (square, stride = kernel, no padding), Flatten and Linear.
+    input_shape : (C, S, S)
+        One window's shape.
+    input_scale : float
+        Folded into the first weighted layer (1/255: windows enter as grey levels).
+    batch_hint : int
+        The batch size oneDNN reorders the weights for (any batch size runs).
+
+    Raises
+    ------
+    TypeError
+        For a layer outside that set (:func:`as_onednn_chain` returns None for those instead).
+    """
+
+    def __init__(self, chain: nn.Sequential, input_shape: tuple[int, int, int], *,
+                 input_scale: float = 1.0 / 255.0, batch_hint: int = 256) -> None:
+        super().__init__()
+        mods = list(chain)
+        self._ops: list[tuple] = []
+        c, h, w = input_shape
+        flat_chw: tuple[int, int, int] | None = None
+        scale = float(input_scale)  # folded into the first weighted layer
+        i = 0
+        while i < len(mods):
+            m = mods[i]
+            fused_relu = (isinstance(m, (nn.Conv2d, nn.Linear)) and i + 1 < len(mods)
+                          and isinstance(mods[i + 1], nn.ReLU))
+            attr = "relu" if fused_relu else "none"
+            if isinstance(m, nn.Conv2d) and not isinstance(m.padding, str) and m.padding_mode == "zeros":
+                weight = (m.weight.detach().double() * scale).to(torch.bfloat16)
+                scale = 1.0
+                args = (list(m.padding), list(m.stride), list(m.dilation), m.groups)
+                packed = torch._C._nn.mkldnn_reorder_conv2d_weight(
+                    weight.contiguous().to_mkldnn(), *args, [batch_hint, c, h, w])
+                self._ops.append(("conv", packed, _bias(m, m.out_channels), *args, attr))
+                h = (h + 2 * m.padding[0] - m.dilation[0] * (m.kernel_size[0] - 1) - 1) // m.stride[0] + 1
+                w = (w + 2 * m.padding[1] - m.dilation[1] * (m.kernel_size[1] - 1) - 1) // m.stride[1] + 1
+                c = m.out_channels
+            elif isinstance(m, nn.Linear):
+                weight = m.weight.detach().double() * scale
+                scale = 1.0
+                if flat_chw is not None:
+                    # flattening an NHWC map is a view; reorder the weight's columns to (h, w, c) to match
+                    fc, fh, fw = flat_chw
+                    weight = weight.reshape(-1, fc, fh, fw).permute(0, 2, 3, 1).reshape(weight.shape[0], -1)
+                    flat_chw = None
+                weight = weight.to(torch.bfloat16).contiguous()
+                self._ops.append(("linear", torch.ops.mkldnn._reorder_linear_weight(weight, batch_hint),
+                                  _bias(m, m.out_features), attr))
+            elif isinstance(m, nn.ReLU):
+                self._ops.append(("relu",))
+            elif isinstance(m, nn.MaxPool2d) and _plain_pool(m):
+                k = int(m.kernel_size)
+                self._ops.append(("pool", k))
+                h, w = h // k, w // k
+            elif isinstance(m, nn.Flatten) and m.start_dim == 1 and m.end_dim == -1 and flat_chw is None:
+                flat_chw = (c, h, w)
+                self._ops.append(("flatten",))
+            else:
+                raise TypeError(f"OneDNNChain cannot run layer {i} ({type(m).__name__}) as a fused primitive")
+            i += 2 if fused_relu else 1
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        for op in self._ops:
+            kind = op[0]
+            if kind == "conv":
+                x = torch.ops.mkldnn._convolution_pointwise(x, *op[1:8], [], "")
+            elif kind == "pool":
+                x = nn.functional.max_pool2d(x, op[1], op[1])
+            elif kind == "relu":
+                x = torch.relu(x)
+            elif kind == "flatten":
+                x = x.permute(0, 2, 3, 1).reshape(x.shape[0], -1)
+            else:
+                x = torch.ops.mkldnn._linear_pointwise(x, op[1], op[2], op[3], [], "")
+        return x
+
+
+def _bias(layer: nn.Conv2d | nn.Linear, n: int) -> torch.Tensor:
+    return (layer.bias.detach() if layer.bias is not None else torch.zeros(n)).to(torch.bfloat16)
+
+
+def _plain_pool(m: nn.MaxPool2d) -> bool:
+    k, st = m.kernel_size, m.stride if m.stride is not None else m.kernel_size
+    return (isinstance(k, int) and (st == k or st == (k, k)) and m.padding in (0, (0, 0))
+            and m.dilation in (1, (1, 1)) and not m.ceil_mode and not m.return_indices)
+
+
+def as_onednn_chain(chain: nn.Sequential, input_shape: tuple[int, int, int]) -> OneDNNChain | None:
+    """:class:`OneDNNChain` of a folded chain, or None when oneDNN or one of its layers is not supported."""
+    if not onednn_available():
+        return None
+    try:
+        with torch.inference_mode():
+            return OneDNNChain(chain, input_shape)
+    except TypeError:
+        return None
+
+
 class InferenceNets:
     """N_dr and N_lp prepared for inference (see the module notes).
 
@@ -177,7 +303,11 @@ class InferenceNets:
                 prepared = net if self.device.type == "cpu" else copy.deepcopy(net).to(self.device)
             else:
                 copied = fold_batch_norm(net) if net is chain else copy.deepcopy(net).eval()
-                prepared = copied.to(self.device, memory_format=torch.channels_last)
+                fused = None
+                if net is chain and self.device.type == "cpu":
+                    shape = (self._models.n_previous + 1, module.window, module.window)
+                    fused = as_onednn_chain(copied, shape)
+                prepared = fused or copied.to(self.device, memory_format=torch.channels_last)
             self._prepared[name] = prepared
         return self._prepared[name]
 
@@ -185,6 +315,10 @@ class InferenceNets:
         if self.precision == "fp32":
             # the reference scaling of :func:`wamival.detect.cnn.normalise_windows`, on the device
             return net(normalise_windows(windows).to(self.device))
+        if isinstance(net, OneDNNChain):
+            # NHWC in memory, seen as (B, C, S, S): channels-last; grey levels are exact in bfloat16
+            nhwc = np.ascontiguousarray(np.asarray(windows, dtype=np.uint8).transpose(0, 2, 3, 1))
+            return net(torch.from_numpy(nhwc).permute(0, 3, 1, 2).to(torch.bfloat16)).float()
         x = torch.from_numpy(np.ascontiguousarray(windows, dtype=np.uint8)).to(self.device)
         x = (x.float() / 255.0).contiguous(memory_format=torch.channels_last)
         with torch.autocast(self.device.type, dtype=torch.bfloat16):
