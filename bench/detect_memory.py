@@ -13,35 +13,13 @@ frames loaded: the aim of issue 11 is at most 2 GB for one 120 Mpx frame.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from detect_throughput import PeakMemory  # noqa: E402
-
-
-def frames(width: int, height: int, n: int, step: int, seed: int = 0) -> list[np.ndarray]:
-    import cv2
-
-    rng = np.random.default_rng(seed)
-    w = width + step * n
-    coarse = cv2.resize(rng.normal(0, 1, (height // 16 + 2, w // 16 + 2)).astype(np.float32), (w, height),
-                        interpolation=cv2.INTER_CUBIC)
-    ground = np.clip(125 + 25 * coarse + rng.normal(0, 6, (height, w)).astype(np.float32), 0, 255)
-    ground = ground.astype(np.uint8)
-    cars = rng.uniform([0, 0], [w - 8, height - 4], (max(50, width * height // 400_000), 2)).astype(int)
-    out = []
-    for t in range(n):
-        img = ground[:, step * t:step * t + width].copy()
-        for x, y in cars:
-            x = x + 3 * t - step * t
-            if 0 <= x < width - 8 and 0 <= y < height - 4:
-                img[y:y + 4, x:x + 8] = 230
-        out.append(img)
-    return out
+from detect_throughput import PeakMemory, panning_frames  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -51,6 +29,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--step", type=int, default=40, help="camera motion, px per frame")
     ap.add_argument("--precision", default="fp32")
     args = ap.parse_args(argv)
+    from wamival.cli import OMP_WAIT_POLICY
+
+    os.environ.setdefault("OMP_WAIT_POLICY", OMP_WAIT_POLICY)  # as the CLI runs, before torch loads
     import torch
 
     from wamival.config import Config
@@ -60,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(2)
     width, height = (int(v) for v in args.size.lower().split("x"))
     config = Config().with_overrides([f"cnn.precision={args.precision}"])
-    seq = frames(width, height, config.background.n_frames + args.timed, args.step)
+    seq = panning_frames(width, height, config.background.n_frames + args.timed, args.step)
     det = Detector(config, load_default_models())
     for f in seq[:config.background.n_frames]:
         det.step(f)

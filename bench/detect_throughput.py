@@ -20,7 +20,8 @@ Every figure is the median of the timed frames (``--timed``, >= 5 by default) af
 the min-max spread. The last line is ``full pipeline: X Mpx/s = R x the reference baseline`` for the
 last preset and precision.
 
-    python bench/detect_throughput.py [--presets default,wpafb] [--timed 5] [--precisions fp32,bf16]
+    python bench/detect_throughput.py [--presets default,wpafb,pan12000x10000] [--timed 5]
+        [--precisions fp32,bf16]
         [--threads 2] [--backends] [--batch-sweep]
 """
 
@@ -178,6 +179,33 @@ def _central_crop(shape: tuple[int, int], max_mpx: float) -> tuple[slice, slice]
     return slice((h - ch) // 2, (h - ch) // 2 + ch), slice((w - cw) // 2, (w - cw) // 2 + cw)
 
 
+def panning_frames(width: int, height: int, n: int, step: int = 40, seed: int = 0) -> list[np.ndarray]:
+    """Crops of one textured ground panning ``step`` px per frame, with bright 8x4 px vehicles moving on it.
+
+    Smooth blobs plus fine detail (grey levels ~60..190) and one vehicle per 0.4 Mpx, so that every
+    stage runs (registration, the L warps, the border strips, candidates, both CNNs) on frames of any
+    size without the scene renderer (which takes minutes per 120 Mpx frame).
+    """
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    w = width + step * n
+    coarse = cv2.resize(rng.normal(0, 1, (height // 16 + 2, w // 16 + 2)).astype(np.float32), (w, height),
+                        interpolation=cv2.INTER_CUBIC)
+    ground = np.clip(125 + 25 * coarse + rng.normal(0, 6, (height, w)).astype(np.float32), 0, 255)
+    ground = ground.astype(np.uint8)
+    cars = rng.uniform([0, 0], [w - 8, height - 4], (max(50, width * height // 400_000), 2)).astype(int)
+    out = []
+    for t in range(n):
+        img = ground[:, step * t:step * t + width].copy()
+        for x, y in cars:
+            x = x + 3 * t - step * t
+            if 0 <= x < width - 8 and 0 <= y < height - 4:
+                img[y:y + 4, x:x + 8] = 230
+        out.append(img)
+    return out
+
+
 def median_bench(shape: tuple[int, int], n: int = 5, repeat: int = 5) -> tuple[list[float], float]:
     """Seconds of the uint8 median network (each repeat) and of one ``np.median`` of the float stack."""
     from wamival.detect.background import median_uint8
@@ -282,9 +310,18 @@ def batch_sweep(precision: str, repeat: int = 5) -> None:
             print(f"  N_{net} {total} windows in batches of {b:4d}: {spread(times[b])} ms")
 
 
+def _preset_frames(name: str, n: int, seed: int, make_scene) -> list[np.ndarray]:
+    if name.startswith("pan"):
+        width, height = (int(v) for v in name[3:].lower().split("x"))
+        return panning_frames(width, height, n, seed=seed)
+    return [f.image for f in make_scene(name, seed=seed, frames=n)]
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--presets", default="default,wpafb")
+    ap.add_argument("--presets", default="default,wpafb", help="comma-separated scene presets, or "
+                    "panWIDTHxHEIGHT (e.g. pan12000x10000: panning_frames, a WPAFB-size frame without the "
+                    "scene renderer)")
     ap.add_argument("--timed", type=int, default=5, help="timed frames after the warm-up (the repeats)")
     ap.add_argument("--precisions", default="fp32,bf16")
     ap.add_argument("--threads", type=int, default=2)
@@ -297,6 +334,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="run the baseline on a central crop of at most this many Mpx (its SIFT doubles "
                          "the frame first: a full 120 Mpx frame needs well over 10 GB)")
     args = ap.parse_args(argv)
+    from wamival.cli import OMP_WAIT_POLICY
+
+    os.environ.setdefault("OMP_WAIT_POLICY", OMP_WAIT_POLICY)  # as the CLI runs, before torch loads
 
     import cv2
     import torch
@@ -325,9 +365,7 @@ def main(argv: list[str] | None = None) -> int:
             batch_sweep(precision)
     summary = []
     for name in args.presets.split(","):
-        scene = make_scene(name, seed=args.seed, frames=warm + args.timed)
-        frames = [f.image for f in scene]
-        del scene
+        frames = _preset_frames(name, warm + args.timed, args.seed, make_scene)
         mpx = frames[0].size / 1e6
         crop = _central_crop(frames[0].shape, args.reference_max_mpx)
         ref_frames = [f[crop] for f in frames]

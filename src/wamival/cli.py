@@ -69,7 +69,15 @@ def load_config(args: argparse.Namespace) -> Config:
     return config.with_overrides(args.overrides) if args.overrides else config
 
 
+#: OpenMP threads that sleep at a barrier instead of spinning (set before PyTorch loads its OpenMP
+#: runtime; a value the user exported wins). On a machine whose cores are shared, spinning threads
+#: wait for each other's time slices at every layer: the CNNs ran 3.6x faster with PASSIVE under load
+#: (BENCHMARKS.md, "Detector: throughput").
+OMP_WAIT_POLICY = "PASSIVE"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    os.environ.setdefault("OMP_WAIT_POLICY", OMP_WAIT_POLICY)
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
