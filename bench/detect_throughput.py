@@ -221,21 +221,28 @@ def median_bench(shape: tuple[int, int], n: int = 5, repeat: int = 5) -> tuple[l
     return ours, time.perf_counter() - t0
 
 
-def _timed_calls(f, x, repeat: int) -> tuple[list[float], float]:
-    """Milliseconds of ``repeat`` calls of ``f(x)`` after 2 warm-up calls, and the first call's seconds."""
-    t0 = time.perf_counter()
-    f(x)
-    first = time.perf_counter() - t0
-    f(x)
-    times = []
-    for _ in range(repeat):
+def _interleaved(candidates: list[tuple], repeat: int) -> list[tuple[str, list[float], float]]:
+    """Time ``(label, f, x)`` candidates in rounds (each once per round, so a change of load hits all).
+
+    Returns each label with its ``repeat`` times in ms (after two warm-up calls) and its first call's
+    seconds (which includes any compilation).
+    """
+    first = {}
+    for label, f, x in candidates:
         t0 = time.perf_counter()
         f(x)
-        times.append(1e3 * (time.perf_counter() - t0))
-    return times, first
+        first[label] = time.perf_counter() - t0
+        f(x)
+    times: dict[str, list[float]] = {label: [] for label, _, _ in candidates}
+    for _ in range(repeat):
+        for label, f, x in candidates:
+            t0 = time.perf_counter()
+            f(x)
+            times[label].append(1e3 * (time.perf_counter() - t0))
+    return [(label, times[label], first[label]) for label, _, _ in candidates]
 
 
-def backend_table(precisions: list[str], repeat: int = 5) -> None:
+def backend_table(precisions: list[str], repeat: int = 7) -> None:
     """Each CNN on one fixed batch: the package's path against the alternatives of issue 11.
 
     fp32: the trained network (the package), TorchScript freeze, ``torch.compile``. bf16: the
@@ -251,7 +258,8 @@ def backend_table(precisions: list[str], repeat: int = 5) -> None:
     inductor_config.freezing = True
     models = load_default_models()
     rng = np.random.default_rng(0)
-    print("CNN backends on a fixed batch (median [min-max] ms of", repeat, "calls after 2 warm-up calls)")
+    print("CNN backends on a fixed batch (median [min-max] ms of", repeat, "rounds after 2 warm-up calls; "
+          "each round calls every backend once)")
     for name, net, batch in (("N_dr", "dr", 512), ("N_lp", "lp", 64)):
         size = getattr(models, net).window
         x8 = rng.integers(0, 256, (batch, models.n_previous + 1, size, size), dtype=np.uint8)
@@ -275,8 +283,7 @@ def backend_table(precisions: list[str], repeat: int = 5) -> None:
                 scripted = torch.jit.freeze(torch.jit.trace(copy.deepcopy(plain).eval(), x_plain))
                 compiled = torch.compile(copy.deepcopy(plain))
                 candidates += [("torchscript", scripted, x_plain), ("torch.compile", compiled, x_plain)]
-                for label, f, inp in candidates:
-                    times, first = _timed_calls(f, inp, repeat)
+                for label, times, first in _interleaved(candidates, repeat):
                     print(f"  {name} {precision} batch {batch} {label:17s} {spread(times)} ms  (first call "
                           f"{first:.1f} s)", flush=True)
 

@@ -163,14 +163,18 @@ class CNNConfig:
 
     ``precision`` ``"fp32"`` is the reference; ``"bf16"`` runs the convolutions and linear layers in
     bfloat16 (AVX-512 BF16 / AMX on a CPU). ``device`` ``"auto"`` takes a CUDA GPU when PyTorch sees
-    one, else the CPU.
+    one, else the CPU. ``batch_size`` (N_dr) and ``lp_batch_size`` (N_lp) are the windows per network
+    call: on a CPU, batches whose activations stay in cache ran several times faster than 1024
+    (BENCHMARKS.md, "Detector: throughput", ``bench/detect_throughput.py --batch-sweep``); a GPU may
+    want larger ones (not measured yet).
     """
 
     n_previous: int = 3
     dr_window: int = 21
     lp_window: int = 45
     lp_output: int = 15
-    batch_size: int = 1024
+    batch_size: int = 256
+    lp_batch_size: int = 64
     threads: int = 0
     precision: str = "fp32"
     device: str = "auto"
@@ -179,6 +183,7 @@ class CNNConfig:
         _require(self.precision in ("fp32", "bf16"), "cnn.precision", "must be fp32 or bf16")
         _require(self.device in ("auto", "cpu", "cuda"), "cnn.device", "must be auto, cpu or cuda")
         _require(self.batch_size >= 1, "cnn.batch_size", "must be >= 1")
+        _require(self.lp_batch_size >= 1, "cnn.lp_batch_size", "must be >= 1")
         _require(0 <= self.threads <= cpu_count(), "cnn.threads",
                  f"must be in 0..{cpu_count()} (this machine's CPUs; 0: PyTorch's default)")
         _require(self.n_previous >= 0, "cnn.n_previous", "(N) must be >= 0")

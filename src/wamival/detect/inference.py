@@ -324,7 +324,7 @@ class InferenceNets:
         with torch.autocast(self.device.type, dtype=torch.bfloat16):
             return net(x).float()
 
-    def dr_prob(self, windows: np.ndarray, batch_size: int = 1024) -> np.ndarray:
+    def dr_prob(self, windows: np.ndarray, batch_size: int = 256) -> np.ndarray:
         """N_dr vehicle probabilities, shape (K,) float32, for uint8 windows (K, N + 1, S, S)."""
         out = np.zeros(len(windows), np.float32)
         with torch.inference_mode():
@@ -333,7 +333,7 @@ class InferenceNets:
                 out[i:i + batch_size] = torch.softmax(logits, dim=1)[:, 1].cpu().numpy()
         return out
 
-    def lp_heatmaps(self, windows: np.ndarray, batch_size: int = 1024) -> np.ndarray:
+    def lp_heatmaps(self, windows: np.ndarray, batch_size: int = 64) -> np.ndarray:
         """N_lp heat maps, shape (M, G, G) float32 in [0, 1], for uint8 windows (M, N + 1, S, S)."""
         g = self.lp_output
         out = np.zeros((len(windows), g, g), np.float32)

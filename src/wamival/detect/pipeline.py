@@ -65,7 +65,7 @@ def _empty_record(frame: int, registration: RegistrationResult | None, channels:
 def run_dr(models: DetectorModels, windows: np.ndarray, cnn: CNNConfig | None = None) -> np.ndarray:
     """N_dr vehicle probabilities (K,) float32 for uint8 windows (K, N + 1, S, S), batched, no grad.
 
-    ``cnn`` gives ``batch_size``, ``precision`` and ``device`` (default: the reference fp32); the
+    ``cnn`` gives ``batch_size`` (``lp_batch_size`` for N_lp), ``precision`` and ``device`` (default: the reference fp32); the
     networks run on the copy :func:`wamival.detect.inference.inference_nets` prepares once per pair.
     """
     cnn = cnn or CNNConfig()
@@ -77,7 +77,7 @@ def run_lp(models: DetectorModels, windows: np.ndarray, cnn: CNNConfig | None = 
     """N_lp heat maps (M, G, G) float32 in [0, 1] for uint8 windows (M, N + 1, S, S) (see :func:`run_dr`)."""
     cnn = cnn or CNNConfig()
     nets = inference_nets(models, precision=cnn.precision, device=cnn.device)
-    return nets.lp_heatmaps(windows, cnn.batch_size)
+    return nets.lp_heatmaps(windows, cnn.lp_batch_size)
 
 
 @dataclass(frozen=True, eq=False)
