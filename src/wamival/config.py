@@ -174,7 +174,7 @@ class CNNConfig:
     lp_window: int = 45
     lp_output: int = 15
     batch_size: int = 256
-    lp_batch_size: int = 64
+    lp_batch_size: int = 16
     threads: int = 0
     precision: str = "fp32"
     device: str = "auto"

@@ -333,7 +333,7 @@ class InferenceNets:
                 out[i:i + batch_size] = torch.softmax(logits, dim=1)[:, 1].cpu().numpy()
         return out
 
-    def lp_heatmaps(self, windows: np.ndarray, batch_size: int = 64) -> np.ndarray:
+    def lp_heatmaps(self, windows: np.ndarray, batch_size: int = 16) -> np.ndarray:
         """N_lp heat maps, shape (M, G, G) float32 in [0, 1], for uint8 windows (M, N + 1, S, S)."""
         g = self.lp_output
         out = np.zeros((len(windows), g, g), np.float32)
