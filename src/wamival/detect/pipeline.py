@@ -65,8 +65,9 @@ def _empty_record(frame: int, registration: RegistrationResult | None, channels:
 def run_dr(models: DetectorModels, windows: np.ndarray, cnn: CNNConfig | None = None) -> np.ndarray:
     """N_dr vehicle probabilities (K,) float32 for uint8 windows (K, N + 1, S, S), batched, no grad.
 
-    ``cnn`` gives ``batch_size`` (``lp_batch_size`` for N_lp), ``precision`` and ``device`` (default: the reference fp32); the
-    networks run on the copy :func:`wamival.detect.inference.inference_nets` prepares once per pair.
+    ``cnn`` gives ``batch_size`` (``lp_batch_size`` for N_lp), ``precision`` and ``device`` (default:
+    the reference fp32); the networks run on the copy :func:`wamival.detect.inference.inference_nets`
+    prepares once per pair.
     """
     cnn = cnn or CNNConfig()
     nets = inference_nets(models, precision=cnn.precision, device=cnn.device)
