@@ -84,6 +84,7 @@ class WorkerSpec:
     models: str | None
     config: dict[str, Any]
     threads: int = 1
+    certify: bool = False
 
 
 def load_campaign_models(models: str | None, cnn: Any = None):  # -> DetectorModels
@@ -106,11 +107,23 @@ class CampaignWorker:
     state fresh), so a run's record does not depend on which runs the worker did before.
     """
 
-    def __init__(self, config: Config, models: Any, cache: Any) -> None:
+    def __init__(self, config: Config, models: Any, cache: Any, *, certify: bool = False) -> None:
         self.config = config
         self.models = models
         self.cache = cache
         self.wrappers: dict[str, Any] = {}
+        self.certify = certify
+        self._certifier: Any = None
+
+    def certifier(self):  # -> RunCertifier
+        """The run certifier of this worker (its window bounds memoised across the worker's runs)."""
+        if self._certifier is None:
+            from wamival.certify.run import RunCertifier
+            from wamival.certify.window import WindowCertifier
+
+            windows = WindowCertifier(self.models, self.config, wrappers=self.wrappers)
+            self._certifier = RunCertifier(self.cache, windows, self.config)
+        return self._certifier
 
     def adversary(self, norm: str, attack_budget: float):  # -> Adversary
         """A fresh adversary for one run (the rest of its settings the configuration's), sharing this
@@ -130,7 +143,7 @@ def load_worker(spec: WorkerSpec) -> CampaignWorker:
     torch.set_num_threads(spec.threads)
     config = Config.from_dict(spec.config)
     worker = CampaignWorker(config, load_campaign_models(spec.models, config.cnn),
-                            ReplayCache.load(spec.cache_dir, config=config))
+                            ReplayCache.load(spec.cache_dir, config=config), certify=spec.certify)
     # any setting wraps the networks; auto fits every norm, whatever engine the campaign names
     probe = Adversary(worker.models, config, engine="auto", wrappers=worker.wrappers)
     for net in ("dr", "lp"):
@@ -144,9 +157,10 @@ def run_task(worker: CampaignWorker, task: CampaignTask) -> RunRecord:
     from wamival.validate.test import run_test
 
     k, v = task.key, worker.config.validate
-    return run_test(worker.cache, k.target, k.s, k.k, strategy=make_strategy(k.strategy),
-                    adversary=worker.adversary(k.norm, k.attack_budget), thresholds=task.thresholds,
-                    distance=v.distance, same_location_px=v.same_location_px)
+    record = run_test(worker.cache, k.target, k.s, k.k, strategy=make_strategy(k.strategy),
+                      adversary=worker.adversary(k.norm, k.attack_budget), thresholds=task.thresholds,
+                      distance=v.distance, same_location_px=v.same_location_px)
+    return worker.certifier().certify(record) if worker.certify else record
 
 
 @dataclass
@@ -230,6 +244,9 @@ def prepare_campaign(campaign: CampaignConfig, *, config: Config, out: str | Pat
     from wamival.detect.models import check_models_match
 
     check_models_match(models, run_config.cnn, context="campaign: ")
+    if campaign.certify and run_config.cnn.precision != "fp32":
+        raise ValueError(f"campaign: certify = true bounds the fp32 networks, but cnn.precision is "
+                         f"{run_config.cnn.precision}; run the campaign with --set cnn.precision=fp32")
     from wamival.detect.inference import inference_nets
 
     # an unavailable cnn.device or cnn.precision fails here, before the store or the cache is made
@@ -353,7 +370,7 @@ def run_campaign(
         cache = cache_for(prepared, show_progress=show_progress)
         t1 = time.perf_counter()
         spec = WorkerSpec(str(cache.directory), c.models, prepared.config.to_dict(),
-                          threads=1 if executor.workers > 1 else 2)
+                          threads=1 if executor.workers > 1 else 2, certify=c.certify)
         tasks = [CampaignTask(key, tuple(c.thresholds)) for key in c.run_keys(prepared.targets)]
         summary = run_into_store(prepared.store, tasks, run_task, key_of=task_key, setup=load_worker,
                                  setup_arg=spec, executor=executor, retry_failed=retry_failed,

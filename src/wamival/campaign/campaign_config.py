@@ -10,6 +10,7 @@ Example::
     start_frame = 6              # first frame of every track (default: scene frame 1)
     seed = 0                     # target sampling
     trackers = ["paper"]         # systems under test: paper | multi; both run the same grid
+    certify = false              # true: every run also gets the verdict violated | certified | unknown
     # any key of the [validate] section, for every run:
     steps = 30                   # track length
     starts = [5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20]   # s, 1-based track steps
@@ -69,7 +70,8 @@ GRID_AXES: dict[str, str] = {
     "strategies": "strategy", "norms": "norm", "attack_budgets": "attack_budget", "thresholds": "threshold",
 }
 #: The campaign's own keys, beside the ``validate`` keys and the grid's axes.
-CAMPAIGN_KEYS: tuple[str, ...] = ("scene", "models", "targets", "start_frame", "seed", "trackers")
+CAMPAIGN_KEYS: tuple[str, ...] = ("scene", "models", "targets", "start_frame", "seed", "trackers",
+                                  "certify")
 #: The systems under test a campaign can run (``track.tracker`` values).
 TRACKERS: tuple[str, ...] = ("paper", "multi")
 #: Keys a campaign file no longer takes, and the key to write instead.
@@ -120,6 +122,9 @@ class CampaignConfig:
         The systems under test, ``paper`` (the single-target tracker) and/or ``multi`` (the
         multi-target tracker following the target's track): each runs the same grid over the same clean
         detector run. With more than one, each tracker's store is in its own sub-directory of the output.
+    certify : bool
+        Give every run the three-valued verdict ``violated``, ``certified`` or ``unknown``
+        (:mod:`wamival.certify.run`): sound bounds on the CNNs over the whole budget, lifted to the track.
     """
 
     scene: str
@@ -131,6 +136,7 @@ class CampaignConfig:
     start_frame: int | None = None
     seed: int = 0
     trackers: tuple[str, ...] = ("paper",)
+    certify: bool = False
 
     def __post_init__(self) -> None:
         _require(bool(self.scene), "scene", "must name the scene directory")
@@ -282,7 +288,7 @@ def _own_keys(own: dict[str, Any]) -> dict[str, Any]:
         out["sample_targets"] = targets
     else:
         out["targets"] = parse_value(CampaignConfig, "targets", targets, key="targets")
-    for name in ("scene", "models", "start_frame", "seed", "trackers"):
+    for name in ("scene", "models", "start_frame", "seed", "trackers", "certify"):
         if name in own:
             out[name] = parse_value(CampaignConfig, name, own[name], key=name)
     return out

@@ -8,8 +8,11 @@ Layout
     ``dist_count``), ``steps``, the halts (``original_halted``, ``attacked_halted`` and their steps),
     ``distance`` (the one the verdicts use), ``thresholds`` and ``violated`` (JSON lists, one verdict
     per threshold E), the perturbation norms ``linf``, ``l2``, ``l0``, ``n_perturbed``, ``coverage``,
-    ``wall_s``, ``finished_at`` (UTC), and ``tracks``: a JSON blob with both tracks, the per-step
-    distances, the same-location distance and the record's ``extra`` results.
+    ``wall_s``, ``finished_at`` (UTC), ``tracks``: a JSON blob with both tracks, the per-step
+    distances, the same-location distance and the record's ``extra`` results, and ``verdict`` (schema
+    3): a JSON list of the three-valued verdicts per threshold of a certifying campaign, NULL otherwise.
+    A schema-2 store (no ``verdict``) is read as it is, its runs without verdicts; resuming it adds the
+    column.
 ``meta``
     ``config`` (the campaign configuration as canonical JSON: sorted keys, no spaces), ``config_hash``
     (its SHA-256), ``wamival_version``, ``schema_version``, ``created_at``, and the settings a resumed
@@ -48,8 +51,10 @@ __all__ = [
     "ResultsStore",
 ]
 
-#: 2: the key column ``epsilon`` renamed ``attack_budget``.
-SCHEMA_VERSION = 2
+#: 2: the key column ``epsilon`` renamed ``attack_budget``; 3: the ``verdict`` column added.
+SCHEMA_VERSION = 3
+#: Older schemas this wamival still reads, and the columns each lacks.
+READABLE_SCHEMAS: dict[int, tuple[str, ...]] = {2: ("verdict",), 3: ()}
 #: The store's file name inside a campaign's output directory.
 STORE_FILENAME = "results.sqlite"
 KEY_COLUMNS: tuple[str, ...] = ("target", "s", "k", "strategy", "norm", "attack_budget")
@@ -85,6 +90,7 @@ CREATE TABLE IF NOT EXISTS runs (
     wall_s REAL NOT NULL,
     finished_at TEXT NOT NULL,
     tracks TEXT NOT NULL,
+    verdict TEXT,
     PRIMARY KEY (target, s, k, strategy, norm, attack_budget)
 );
 """
@@ -92,7 +98,7 @@ CREATE TABLE IF NOT EXISTS runs (
 _RESULT_COLUMNS: tuple[str, ...] = (
     "ok", "error", "dist_sum", "dist_mean", "dist_max", "dist_count", "steps", "original_halted",
     "attacked_halted", "original_halt_step", "attacked_halt_step", "distance", "thresholds", "violated",
-    "linf", "l2", "l0", "n_perturbed", "coverage", "wall_s", "finished_at", "tracks",
+    "linf", "l2", "l0", "n_perturbed", "coverage", "wall_s", "finished_at", "tracks", "verdict",
 )
 ALL_COLUMNS: tuple[str, ...] = KEY_COLUMNS + _RESULT_COLUMNS
 
@@ -126,11 +132,11 @@ _COLUMN_TYPES: dict[str, tuple[type, ...]] = {
     "original_halted": _INT, "attacked_halted": _INT, "original_halt_step": _INT,
     "attacked_halt_step": _INT, "distance": _TEXT, "thresholds": _TEXT, "violated": _TEXT, "linf": _NUM,
     "l2": _NUM, "l0": _NUM, "n_perturbed": _INT, "coverage": _NUM, "wall_s": _NUM, "tracks": _TEXT,
-    "error": _TEXT, "finished_at": _TEXT,
+    "error": _TEXT, "finished_at": _TEXT, "verdict": _TEXT,
 }
 _NULLABLE = {"error", "dist_sum", "dist_mean", "dist_max", "dist_count", "steps", "original_halted",
              "attacked_halted", "original_halt_step", "attacked_halt_step", "distance", "linf", "l2", "l0",
-             "coverage"}
+             "coverage", "verdict"}
 
 
 def _check_row(row: Mapping[str, Any], path: Path) -> None:
@@ -188,6 +194,8 @@ class ResultsStore:
         self._db = connection
         self.path = path
         self._lock = lock
+        schema = int(self.meta.get("schema_version", SCHEMA_VERSION))
+        self._missing = READABLE_SCHEMAS.get(schema, ())
 
     @property
     def meta(self) -> dict[str, str]:
@@ -228,10 +236,12 @@ class ResultsStore:
         """Every run as a dict of column values, ordered by key; each value checked to be of its
         column's type (:class:`~wamival.errors.InputError` naming the run and column otherwise)."""
         try:
+            present = [c for c in ALL_COLUMNS if c not in self._missing]
             cursor = self._db.execute(
-                f"SELECT {', '.join(ALL_COLUMNS)} FROM runs ORDER BY {', '.join(KEY_COLUMNS)}"
+                f"SELECT {', '.join(present)} FROM runs ORDER BY {', '.join(KEY_COLUMNS)}"
             )
-            rows = [dict(zip(ALL_COLUMNS, row, strict=True)) for row in cursor.fetchall()]
+            rows = [{**dict.fromkeys(self._missing), **dict(zip(present, row, strict=True))}
+                    for row in cursor.fetchall()]
         except sqlite3.DatabaseError as exc:
             raise InputError(f"results store {self.path} cannot be read ({exc}); it is damaged: restore "
                              "a copy or rerun the campaign into a new --out") from None
@@ -305,13 +315,25 @@ def _read_meta(db: sqlite3.Connection, path: Path) -> dict[str, str]:
     if "config_hash" not in meta or "config" not in meta:
         db.close()
         raise InputError(f"{path} is not a wamival results store (no config in its meta table)")
-    if int(meta.get("schema_version", "0")) != SCHEMA_VERSION:
+    if int(meta.get("schema_version", "0")) not in READABLE_SCHEMAS:
         db.close()
         raise InputError(
-            f"{path} has store schema {meta.get('schema_version')}, this wamival reads {SCHEMA_VERSION}; "
-            "rerun the campaign into a new --out"
+            f"{path} has store schema {meta.get('schema_version')}, this wamival reads "
+            f"{', '.join(map(str, READABLE_SCHEMAS))}; rerun the campaign into a new --out"
         )
     return meta
+
+
+def _upgrade(db: sqlite3.Connection, meta: dict[str, str]) -> None:
+    """Bring a store of an older readable schema to :data:`SCHEMA_VERSION` (adding its missing
+    columns, NULL in the existing rows), so that a resumed campaign writes every column."""
+    missing = READABLE_SCHEMAS[int(meta["schema_version"])]
+    if not missing:
+        return
+    with db:
+        for column in missing:
+            db.execute(f"ALTER TABLE runs ADD COLUMN {column} TEXT")
+        db.execute("UPDATE meta SET value = ? WHERE key = 'schema_version'", (str(SCHEMA_VERSION),))
 
 
 def open_store(path: str | Path, config: Any, *, resume: bool,
@@ -376,6 +398,7 @@ def open_store(path: str | Path, config: Any, *, resume: bool,
                 f"store was made by a different config: {'; '.join(diff[:8])}"
                 f"{' ...' if len(diff) > 8 else ''}; use a new --out or the same config"
             )
+        _upgrade(db, meta)
         return ResultsStore(db, path, lock)
     path.parent.mkdir(parents=True, exist_ok=True)
     lock = StoreLock(path)
@@ -446,6 +469,7 @@ def _row_from_record(r: RunRecord) -> dict[str, Any]:
         "wall_s": float(r.wall_s),
         "finished_at": _dt.datetime.now(_dt.UTC).isoformat(timespec="milliseconds"),
         "tracks": json.dumps(tracks, separators=(",", ":"), allow_nan=False),
+        "verdict": json.dumps(list(r.verdicts)) if r.verdicts else None,
     }
 
 
@@ -473,4 +497,5 @@ def _record_from_row(row: Mapping[str, Any]) -> RunRecord:
         distance=row["distance"],
         linf=row["linf"], l2=row["l2"], l0=row["l0"], n_perturbed=row["n_perturbed"],
         coverage=row["coverage"], wall_s=row["wall_s"], error=row["error"], extra=blob["extra"],
+        verdicts=tuple(json.loads(row["verdict"])) if row["verdict"] else (),
     )

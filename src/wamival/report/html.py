@@ -30,6 +30,7 @@ from wamival import __version__
 from wamival.io import atomic_directory
 from wamival.report import plots
 from wamival.report.answers import q1_sentence, q2_sentence, setting_label
+from wamival.report.certified import certified_section
 from wamival.validate.analysis import Analysis, Setting, analyse, distance_unit
 from wamival.validate.records import RunRecord
 from wamival.vocab import DISTANCES
@@ -207,6 +208,7 @@ def write_report(
         _monotonicity(page, analysis)
         _coverage(page, analysis, records)
         _tracks(page, analysis, records, frames, tests)
+        page.add(certified_section(records, page.csv))
         _runs(page, records)
         if config is not None:
             page.add(
@@ -560,6 +562,7 @@ def _runs(page: _Page, records: Sequence[RunRecord]) -> None:
         "coverage",
         "wall_s",
         "error",
+        "verdict",
     ]
     rows = []
     for r in sorted(records, key=lambda r: r.key):
@@ -589,6 +592,7 @@ def _runs(page: _Page, records: Sequence[RunRecord]) -> None:
                 r.coverage,
                 r.wall_s,
                 r.error,
+                " ".join(r.verdicts),
             ]
         )
     failures = [[r.key.label(), r.error] for r in records if not r.ok]

@@ -18,7 +18,10 @@ from wamival.check import check_array
 from wamival.validate.distance import TrackDistances, track_distances
 from wamival.vocab import NORMS, STRATEGIES
 
-__all__ = ["RunKey", "RunRecord"]
+__all__ = ["RunKey", "RunRecord", "VERDICTS"]
+
+#: The three-valued verdicts of a certified run: an attack found, proved reliable, or neither.
+VERDICTS = ("violated", "certified", "unknown")
 
 
 @dataclass(frozen=True, order=True)
@@ -100,6 +103,9 @@ class RunRecord:
         Error text of a failed run; None for a success.
     extra : dict
         Further JSON-serialisable results (e.g. per-layer coverage, timing breakdown, start frame).
+    verdicts : tuple of str
+        Per threshold, the three-valued verdict ``violated``, ``certified`` or ``unknown`` of a
+        certifying campaign (:mod:`wamival.certify.run`); empty when the run was not certified.
     """
 
     key: RunKey
@@ -117,6 +123,7 @@ class RunRecord:
     wall_s: float = 0.0
     error: str | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    verdicts: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         for name in ("original", "attacked"):
@@ -130,6 +137,9 @@ class RunRecord:
             raise ValueError("a successful run record needs its distances (or give error= for a failure)")
         if len(self.violated) not in (0, len(self.thresholds)):
             raise ValueError("violated must have one verdict per threshold")
+        if len(self.verdicts) not in (0, len(self.thresholds)) or not set(self.verdicts) <= set(VERDICTS):
+            raise ValueError(f"verdicts must be one of {', '.join(VERDICTS)} per threshold, got "
+                             f"{list(self.verdicts)}")
         if self.coverage is not None and not 0.0 <= self.coverage <= 1.0:
             raise ValueError(f"coverage must be in [0, 1], got {self.coverage}")
 
@@ -179,5 +189,5 @@ def _record_tuple(r: RunRecord) -> tuple[Any, ...]:
     return (
         r.key, None if r.original is None else r.original.tolist(),
         None if r.attacked is None else r.attacked.tolist(), r.distances, r.thresholds, r.violated,
-        r.distance, r.linf, r.l2, r.l0, r.n_perturbed, r.coverage, r.wall_s, r.error, r.extra,
+        r.distance, r.linf, r.l2, r.l0, r.n_perturbed, r.coverage, r.wall_s, r.error, r.extra, r.verdicts,
     )

@@ -1,0 +1,224 @@
+"""A run's three-valued verdict: violated (an attack found), certified (proved), or unknown.
+
+For a Test(s, k) run and each threshold E:
+
+- **violated** when the run's attack, replayed, pushed the track distance above E (a real attack:
+  uint8 windows within the budget);
+- **certified** when the enumeration of every tracker path the attacker can cause on the frames of
+  steps s .. s+k-1 (:mod:`wamival.certify.lift`, with the possible detections of each attacked frame
+  from the window bounds of :mod:`wamival.certify.window`) keeps the distance at or below E: no
+  perturbation within the budget, of any window of those frames, can push the track past E;
+- **unknown** otherwise.
+
+A run both violated and certified would be a soundness bug: it raises. Under L_0 no window is bounded
+(the attacker may set a few elements to anything), so every candidate may appear or vanish and every
+N_lp window may peak anywhere near its blobs; a run can still be certified when even that cannot push
+the track past E. Only the paper's single-target tracker is enumerated; with the multi-target tracker a
+run is violated or unknown.
+
+The record also gets, for each window the attack targeted, its certified radius (``certified_levels``,
+in grey levels; -1 when the goal is not even met by the clean window) beside the attack found there
+(``linf``), under ``extra["certify"]``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any
+
+import numpy as np
+
+from wamival.certify.lift import LiftResult, PossibleDetection, clean_possibilities, worst_distance
+from wamival.certify.window import DRBound, LPBound, WindowCertifier, budget_levels
+from wamival.config import Config
+from wamival.types import FrameRecord
+from wamival.validate.records import RunRecord
+from wamival.validate.replay import ReplayCache
+
+__all__ = ["RunCertifier"]
+
+#: CROWN is tried on an N_dr window only when interval bounds this many times tighter would decide it
+#: (CROWN's bounds are ~2-3x tighter than interval's on the shipped N_dr; trying it on hopeless windows
+#: only costs time).
+CROWN_REACH = 4.0
+
+
+class RunCertifier:
+    """Verdicts of the runs over one replay cache (window bounds memoised across runs).
+
+    Parameters
+    ----------
+    cache : ReplayCache
+    certifier : WindowCertifier
+    config : Config
+    max_branches : int
+        Paths the enumeration may take per run (more: unknown).
+    """
+
+    def __init__(self, cache: ReplayCache, certifier: WindowCertifier, config: Config, *,
+                 max_branches: int = 20000) -> None:
+        self.cache, self.certifier, self.config = cache, certifier, config
+        self.max_branches = max_branches
+        self._records: dict[int, FrameRecord] = {}
+        self._dr: dict[tuple[int, int, int], DRBound] = {}
+        self._lp: dict[tuple[int, int, int], LPBound] = {}
+
+    def record(self, frame: int) -> FrameRecord:
+        if frame not in self._records:
+            self._records[frame] = self.cache.record(frame)
+        return self._records[frame]
+
+    # -- window bounds, memoised ---------------------------------------------------------------
+    def dr_open(self, frame: int, i: int, levels: int | None) -> tuple[bool, bool]:
+        """(may be kept, surely kept) of candidate i within ``levels`` (None: unbounded)."""
+        rec = self.record(frame)
+        kept = bool(rec.dr_prob[i] >= self.config.refine.dr_threshold)
+        if levels == 0:
+            return kept, kept
+        if levels is None:
+            return True, False
+        key = (frame, i, levels)
+        if key not in self._dr:
+            self._dr[key] = self.certifier.dr(rec.dr_windows[i], levels, crown_reach=CROWN_REACH)
+        b = self._dr[key]
+        return not b.stays_rejected, b.keeps_vehicle
+
+    def lp_peaks(self, frame: int, w: int, levels: int | None) -> np.ndarray:
+        """Cells of N_lp window w that may peak above delta_lp within ``levels`` (None: any cell)."""
+        rec = self.record(frame)
+        side = self.config.cnn.lp_output
+        if levels is None:
+            return np.arange(side * side)
+        if levels == 0:
+            from wamival.detect.refine import heatmap_peaks
+
+            return heatmap_peaks(rec.lp_heatmaps[w], self.config.refine.lp_threshold)[0]
+        key = (frame, w, levels)
+        if key not in self._lp:
+            self._lp[key] = self.certifier.lp(rec.lp_windows[w], levels)
+        return self._lp[key].possible_peaks()
+
+    # -- the possible detections of an attacked frame ------------------------------------------
+    def possibilities(self, frame: int, pred: np.ndarray, reach: float, levels: int | None
+                      ) -> list[PossibleDetection]:
+        """Every detection an attack of ``frame``'s windows may make near ``pred`` (see
+        :mod:`wamival.certify.lift`); the clean ones when the budget is below one grey level."""
+        rec = self.record(frame)
+        flags = set(rec.flags)
+        if levels == 0 or flags & {"warm-up", "registration-failed"}:
+            return _near(clean_possibilities(rec.detections), pred, reach)
+        cfg = self.config.refine
+        xy = rec.candidates.xy
+        out: list[PossibleDetection] = []
+        near = np.flatnonzero(np.all(np.abs(xy - pred) <= reach, axis=1))
+        bbox = rec.candidates.bbox
+        zero = np.zeros(2)
+        for i in near:
+            may, sure = self.dr_open(frame, int(i), levels)
+            if not may:
+                continue
+            certain = False
+            if sure and not (bbox[i, 2] > cfg.large_blob_px or bbox[i, 3] > cfg.large_blob_px):
+                close = np.flatnonzero(np.hypot(*(xy - xy[i]).T) <= cfg.near_distance_px)
+                certain = all(j == i or not self.dr_open(frame, int(j), levels)[0] for j in close)
+            out.append(PossibleDetection(xy[i].astype(np.float64), zero, certain, f"candidate {int(i)}"))
+        size, side = self.config.cnn.lp_window, self.config.cnn.lp_output
+        cell = size / side
+        for w, (origin, members) in enumerate(zip(rec.lp.origins, rec.lp.members, strict=False)):
+            lo_w = origin - cell  # a peak's centroid moves at most one cell from its cell
+            hi_w = origin + size - 1 + cell
+            if np.any(lo_w > pred + reach) or np.any(hi_w < pred - reach):
+                continue
+            active = [int(m) for m in members if self.dr_open(frame, int(m), levels)[0]]
+            if not active:
+                continue
+            cells = self.lp_peaks(frame, w, levels)
+            if cells.size == 0:
+                continue
+            r, c = np.divmod(cells, side)
+            cx = origin[0] + cell * c + (cell - 1) / 2
+            cy = origin[1] + cell * r + (cell - 1) / 2
+            peak_lo = np.array([cx.min(), cy.min()]) - cell
+            peak_hi = np.array([cx.max(), cy.max()]) + cell
+            for m in active:
+                x0, y0, bw, bh = (float(v) for v in bbox[m])
+                lo = np.maximum(peak_lo, np.array([x0, y0]) - cfg.peak_margin_px)
+                hi = np.minimum(peak_hi, np.array([x0 + bw - 1, y0 + bh - 1]) + cfg.peak_margin_px)
+                if np.all(lo <= hi):
+                    out.append(PossibleDetection((lo + hi) / 2, (hi - lo) / 2, False,
+                                                 f"N_lp window {w} near candidate {m}"))
+        return out
+
+    # -- one run --------------------------------------------------------------------------------
+    def lift(self, record: RunRecord, threshold: float) -> LiftResult:
+        """The enumeration of every path of ``record``'s run (see :mod:`wamival.certify.lift`)."""
+        key = record.key
+        cache, config = self.cache, self.config
+        levels = budget_levels(key.norm, key.attack_budget)
+        attacked = {cache.frame_of_step(st) for st in range(key.s, key.s + key.k)}
+        first = cache.frame_of_step(key.s)
+        frames = list(range(first, cache.last_frame + 1))
+
+        def possibilities(frame: int, pred: np.ndarray, reach: float) -> list[PossibleDetection]:
+            if frame in attacked:
+                return self.possibilities(frame, pred, reach, levels)
+            return _near(clean_possibilities(cache.detections[frame]), pred, reach)
+
+        return worst_distance(
+            cache.track(key.target), first_step=key.s, frames=frames, possibilities=possibilities,
+            config=config.track, threshold=threshold, distance=record.distance,
+            same_location_px=config.validate.same_location_px,
+            homographies=lambda f: cache.detections[f].cur_from_prev, max_branches=self.max_branches)
+
+    def certify(self, record: RunRecord) -> RunRecord:
+        """``record`` with its verdicts (one per threshold) and ``extra["certify"]``."""
+        if not record.ok:
+            return record
+        t0 = time.perf_counter()
+        notes: dict[str, Any] = {}
+        if self.cache.multi is not None:
+            result = LiftResult(False, np.inf, 0, "the multi-target tracker is not enumerated")
+        else:
+            result = self.lift(record, max(record.thresholds, default=0.0))
+        verdicts = []
+        measured = record.distances.value(record.distance) if record.distances is not None else 0.0
+        for threshold, violated in zip(record.thresholds, record.violated, strict=True):
+            proved = result.certified or (result.bound <= threshold and result.reason == "")
+            if violated and proved:
+                raise RuntimeError(f"{record.key.label()}: an attack reached distance {measured:g} > E = "
+                                   f"{threshold:g} although every path was bounded by {result.bound:g}; "
+                                   "the certification is unsound here, report it")
+            verdicts.append("violated" if violated else "certified" if proved else "unknown")
+        notes.update(bound=None if not np.isfinite(result.bound) else result.bound, paths=result.paths,
+                     reason=result.reason, worst_path=list(result.worst), windows=self._radii(record),
+                     seconds=time.perf_counter() - t0)
+        extra = {**record.extra, "certify": notes}
+        return dataclasses.replace(record, verdicts=tuple(verdicts), extra=extra)
+
+    def _radii(self, record: RunRecord) -> list[dict[str, Any]]:
+        """Certified radius of every window the run's attack targeted, beside the attack found."""
+        levels = budget_levels(record.key.norm, record.key.attack_budget)
+        out = []
+        for info in record.extra.get("frames", []):
+            for attack in info.get("attacks", []):
+                net, index, goal = attack["net"], int(attack["index"]), attack["goal"]
+                rec = self.record(int(info["frame"]))
+                entry: dict[str, Any] = {"frame": int(info["frame"]), "net": net, "index": index,
+                                         "goal": goal, "attack_linf": attack.get("linf")}
+                if levels is None:
+                    entry["certified_levels"] = None
+                elif net == "dr":
+                    entry["certified_levels"] = self.certifier.radius(
+                        "dr", rec.dr_windows[index], goal, max_levels=levels)
+                else:
+                    peak = next((d.peak for d in rec.detections.detections if d.window == index
+                                 and d.source == "regressed"), -1)
+                    entry["certified_levels"] = -1 if peak < 0 else self.certifier.radius(
+                        "lp", rec.lp_windows[index], goal, max_levels=levels, peak=int(peak))
+                out.append(entry)
+        return out
+
+
+def _near(dets: list[PossibleDetection], pred: np.ndarray, reach: float) -> list[PossibleDetection]:
+    return [d for d in dets if np.all(np.abs(d.centre - pred) <= reach + d.half)]
