@@ -247,7 +247,7 @@ class BoundedNetwork:
         radius = ((upper - lower) / 2).reshape(-1)
         return bias + lam @ centre - lam.abs() @ radius
 
-    def _crown_boxes(self, lower: torch.Tensor, upper: torch.Tensor
+    def _crown_boxes(self, lower: torch.Tensor, upper: torch.Tensor, refine_limit: int
                      ) -> dict[int, tuple[torch.Tensor, torch.Tensor]]:
         """Interval bounds, with the inputs of the small ReLU layers tightened by CROWN (in order)."""
         boxes = {-1: (lower, upper)}
@@ -256,7 +256,7 @@ class BoundedNetwork:
         for i in range(len(g.ops)):
             lo, hi = self._forward_box(i, boxes)
             n = int(np.prod(g.shapes[i]))
-            if i in relu_inputs and n <= self.refine_limit and i > 0:
+            if i in relu_inputs and n <= refine_limit and i > 0:
                 lo, hi = self._refine(i, lo, hi, boxes, lower, upper)
             boxes[i] = (lo, hi)
         return boxes
@@ -279,7 +279,7 @@ class BoundedNetwork:
         return flat_lo.reshape(lo.shape), flat_hi.reshape(hi.shape)
 
     def bounds(self, lower: torch.Tensor, upper: torch.Tensor, spec: torch.Tensor | None = None, *,
-               method: str = "crown") -> tuple[np.ndarray, np.ndarray]:
+               method: str = "crown", refine_limit: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Lower and upper bounds of ``spec @ f(x)`` (or of ``f(x)``) over the box.
 
         Parameters
@@ -289,6 +289,8 @@ class BoundedNetwork:
         spec : Tensor of shape (R, output size), optional
             Linear functions of the flattened output to bound (default: every output).
         method : {"interval", "crown"}
+        refine_limit : int, optional
+            This call's :attr:`refine_limit` (0: CROWN on the output only, the fastest).
 
         Returns
         -------
@@ -309,7 +311,8 @@ class BoundedNetwork:
             pos, neg = _pos_neg(spec)
             return (pos @ lo + neg @ hi).numpy(), (pos @ hi + neg @ lo).numpy()
         with torch.no_grad():
-            boxes = self._crown_boxes(lower, upper)
+            boxes = self._crown_boxes(lower, upper,
+                                      self.refine_limit if refine_limit is None else refine_limit)
             low = self._backward(out, torch.cat([spec, -spec]), boxes, lower, upper)
         r = spec.shape[0]
         # CROWN is never looser than the interval bounds of the same layers: keep the better of the two

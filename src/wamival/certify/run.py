@@ -184,7 +184,7 @@ class RunCertifier:
         verdicts = []
         measured = record.distances.value(record.distance) if record.distances is not None else 0.0
         for threshold, violated in zip(record.thresholds, record.violated, strict=True):
-            proved = result.certified or (result.bound <= threshold and result.reason == "")
+            proved = result.reason == "" and result.bound <= threshold  # complete, worst path within E
             if violated and proved:
                 raise RuntimeError(f"{record.key.label()}: an attack reached distance {measured:g} > E = "
                                    f"{threshold:g} although every path was bounded by {result.bound:g}; "

@@ -17,7 +17,8 @@ Properties (``refine.dr_threshold`` c_dr and ``refine.lp_threshold`` delta_lp, a
   peak can neither fall below delta_lp nor move to a neighbouring cell).
 
 Each must hold with :data:`~wamival.certify.bounds.TOLERANCE` to spare. Interval bounds are tried first
-(milliseconds); CROWN only where they fall short.
+(milliseconds), then CROWN on the output alone (tens of milliseconds on N_dr), then, for N_dr, CROWN
+with its dense layer's bounds tightened by CROWN too (seconds): each only where the cheaper fell short.
 """
 
 from __future__ import annotations
@@ -157,8 +158,12 @@ class WindowCertifier:
         if (bound.decided or self.method == "interval" or levels == 0
                 or abs(centre - bound.threshold) * crown_reach <= half):
             return bound
-        low, high = net.bounds(*box, spec, method="crown")
-        return DRBound(levels, float(low[0]), float(high[0]), self.dr_threshold)
+        for refine in (0, net.refine_limit):  # CROWN on the output alone first: ~40x cheaper
+            low, high = net.bounds(*box, spec, method="crown", refine_limit=refine)
+            bound = DRBound(levels, float(low[0]), float(high[0]), self.dr_threshold)
+            if bound.decided:
+                break
+        return bound
 
     def lp(self, window: np.ndarray, levels: int, peaks: tuple[int, ...] = ()) -> LPBound:
         """Bounds on one N_lp window (N + 1, S, S) uint8 within ``levels`` grey levels, and whether each

@@ -130,3 +130,10 @@ def test_windows_proved_by_the_bounds_are_never_broken_by_the_engines(tiny_repla
                 acts = wrapper.activations(torch.from_numpy(result.candidate[None]))
                 assert not goal.satisfied(goal.conditions()[0], acts)[0]
     assert proved >= 5 and tried >= 20
+
+
+def test_each_threshold_gets_its_own_verdict(tiny_replay, certifier):
+    key = RunKey(11, 3, 2, "miss", "l0", 0.5)
+    full = certifier.lift(_placeholder(tiny_replay.cache, key), np.inf)
+    record = _placeholder(tiny_replay.cache, key, thresholds=(full.bound / 2, 2 * full.bound))
+    assert certifier.certify(record).verdicts == ("unknown", "certified")
