@@ -5,10 +5,16 @@ epsilon 0.1 and at a small epsilon such as 0.01. This runs the demo's campaign (
 its replay cache copied so the demo's own is never touched) once per budget with ``certify = true`` and
 prints, per budget, the violated / certified / unknown fractions, the decided fraction and why the
 undecided runs stayed unknown (the first path over E, or the path limit), with the wall time per run.
+``--targets N`` runs the first N of the demo's targets only.
+
+``--from-store STORE`` instead certifies the runs of an existing campaign store made on the same scene
+and cache (the demo's own ``out/demo/campaign/results.sqlite``, attacked at its budget): the attacks are
+the store's, the verdicts are computed here (without the per-window radii, ``--radii`` to add them).
 
 Run (after ``make demo``)::
 
     nice -n 10 python bench/certify_demo.py --demo out/demo --budgets 0.1 0.01 --workers 2
+    nice -n 10 python bench/certify_demo.py --demo out/demo --from-store out/demo/campaign/results.sqlite
 """
 
 from __future__ import annotations
@@ -28,14 +34,62 @@ from wamival.campaign.store import load_store
 from wamival.config import Config
 
 
+def _print(label: str, records: list, wall: float, detail: str) -> None:
+    counts = collections.Counter(r.verdicts[0] for r in records)
+    n = len(records)
+    reasons = collections.Counter(
+        r.extra["certify"]["reason"].split(":")[0] for r in records if r.verdicts[0] == "unknown")
+    decided = counts["violated"] + counts["certified"]
+    print(f"{label}: {n} runs, violated {100 * counts['violated'] / n:.1f} %, certified "
+          f"{100 * counts['certified'] / n:.1f} %, unknown {100 * counts['unknown'] / n:.1f} %: decided "
+          f"{100 * decided / n:.1f} %; unknown because {dict(reasons)}; {wall:.0f} s wall "
+          f"({wall / max(n, 1):.1f} s per run{detail})", flush=True)
+
+
+def from_store(args: argparse.Namespace) -> None:
+    import torch
+
+    from wamival.campaign.campaign import campaign_run_config
+    from wamival.certify.run import RunCertifier
+    from wamival.certify.window import WindowCertifier
+    from wamival.detect.models import load_default_models
+    from wamival.validate.replay import ReplayCache
+
+    torch.set_num_threads(1)
+    base = CampaignConfig.from_toml(args.demo / "campaign.toml")
+    config = campaign_run_config(Config(), base)
+    cache = ReplayCache.load(args.demo / "campaign" / "cache", config=config)
+    certifier = RunCertifier(cache, WindowCertifier(load_default_models(), config), config, radii=args.radii)
+    with load_store(args.from_store) as store:
+        records = [r for r in store.records() if r.ok]
+    targets = sorted({r.key.target for r in records})[: args.targets or None]
+    records = [r for r in records if r.key.target in targets]
+    t0 = time.perf_counter()
+    done = [certifier.certify(r) for r in records]
+    budgets = sorted({r.key.attack_budget for r in done})
+    for budget in budgets:
+        _print(f"epsilon {budget:g} (attacks of {args.from_store})",
+               [r for r in done if r.key.attack_budget == budget], time.perf_counter() - t0, ", 1 process")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--demo", type=Path, default=Path("out/demo"), help="the demo's output directory")
     parser.add_argument("--budgets", type=float, nargs="+", default=[0.1, 0.01])
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--keep", type=Path, default=None, help="keep the stores under this directory")
+    parser.add_argument("--targets", type=int, default=0, help="the first N targets only (0: all)")
+    parser.add_argument("--from-store", type=Path, default=None, help="certify this store's runs")
+    parser.add_argument("--radii", action="store_true", help="with --from-store: the window radii too")
     args = parser.parse_args()
+    if args.from_store is not None:
+        from_store(args)
+        return
     base = CampaignConfig.from_toml(args.demo / "campaign.toml")
+    if args.targets:
+        with load_store(args.demo / "campaign" / "results.sqlite") as store:
+            chosen = sorted({r.key.target for r in store.records()})[: args.targets]
+        base = dataclasses.replace(base, targets=tuple(chosen), sample_targets=0)
     work = Path(tempfile.mkdtemp(prefix="certify_demo_")) if args.keep is None else args.keep
     for budget in args.budgets:
         campaign = dataclasses.replace(base, axes=tuple((k, v) for k, v in base.axes if k != "attack_budget")
@@ -50,17 +104,8 @@ def main() -> None:
         wall = time.perf_counter() - t0
         with load_store(out / "results.sqlite") as store:
             records = [r for r in store.records() if r.ok]
-        counts = collections.Counter(r.verdicts[0] for r in records)
-        n = len(records)
-        reasons = collections.Counter(
-            r.extra["certify"]["reason"].split(":")[0] for r in records if r.verdicts[0] == "unknown")
-        decided = counts["violated"] + counts["certified"]
-        print(f"epsilon {budget:g}: {n} runs ({result.summary.failed} failed), violated "
-              f"{100 * counts['violated'] / n:.1f} %, certified {100 * counts['certified'] / n:.1f} %, "
-              f"unknown {100 * counts['unknown'] / n:.1f} %: decided {100 * decided / n:.1f} %; "
-              f"unknown because {dict(reasons)}; {wall:.0f} s wall "
-              f"({wall / max(result.summary.done, 1):.1f} s per run, {args.workers} workers); "
-              f"stores in {work}")
+        _print(f"epsilon {budget:g} ({result.summary.failed} failed)", records, wall,
+               f", {args.workers} workers; stores in {work}")
 
 
 if __name__ == "__main__":

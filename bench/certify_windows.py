@@ -113,16 +113,19 @@ def main() -> None:
     parser.add_argument("--limit", type=int, default=5000, help="windows at most")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--skip-timing", action="store_true")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (1: a campaign worker's)")
+    parser.add_argument("--skip-soundness", action="store_true")
     args = parser.parse_args()
-    torch.set_num_threads(2)
+    torch.set_num_threads(args.threads)
     config = Config()
     models = load_default_models()
     caches = [ReplayCache.load(c, config=config) for c in args.cache]
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
     if not args.skip_timing:
         time_windows(caches[0], models, config, args.repeats)
-    soundness(caches, models, config, frames=args.frames, eps=args.eps, restarts=args.restarts,
-              limit=args.limit)
+    if not args.skip_soundness:
+        soundness(caches, models, config, frames=args.frames, eps=args.eps, restarts=args.restarts,
+                  limit=args.limit)
 
 
 if __name__ == "__main__":

@@ -45,6 +45,10 @@ from wamival.types import FrameDetections, Track
 
 __all__ = ["LiftResult", "PossibleDetection", "clean_possibilities", "distance_bound", "worst_distance"]
 
+#: Pixels added to the deviation at every step, and to every gate decision's margin (as Mahalanobis
+#: distance): the nominal state here and the tracker's own differ by float rounding (~1e-12 px).
+FLOAT_SLACK_PX = 1e-6
+
 
 @dataclass(frozen=True)
 class PossibleDetection:
@@ -151,6 +155,9 @@ def _carry(mean: np.ndarray, cov: np.ndarray, g: np.ndarray, h: np.ndarray | Non
     return new_mean, new_cov, new_g
 
 
+_SLACK = np.diag([FLOAT_SLACK_PX, FLOAT_SLACK_PX, 0.0, 0.0])[:, :2]
+
+
 @dataclass
 class _Branch:
     mean: np.ndarray
@@ -229,7 +236,7 @@ def worst_distance(
                                   carry_velocity=config.carry_velocity)
         except ValueError as exc:
             return LiftResult(False, np.inf, paths, str(exc))
-        mean, cov, g = f_mat @ mean, f_mat @ cov @ f_mat.T + q_mat, f_mat @ g
+        mean, cov, g = f_mat @ mean, f_mat @ cov @ f_mat.T + q_mat, np.hstack([f_mat @ g, _SLACK])
         cov = (cov + cov.T) / 2
         s = h_mat @ cov @ h_mat.T + r_mat
         s_inv = np.linalg.inv(s)
@@ -243,7 +250,7 @@ def worst_distance(
         for d in dets:
             y = d.centre - pred
             m = float(np.sqrt(y @ s_inv @ y))
-            spread = kappa * (dev + float(np.hypot(*d.half)))
+            spread = kappa * (dev + float(np.hypot(*d.half)) + FLOAT_SLACK_PX)
             lows.append(m - spread)
             highs.append(m + spread)
         certain_high = [hi for d, hi in zip(dets, highs, strict=True) if d.certain]

@@ -54,12 +54,14 @@ class RunCertifier:
     config : Config
     max_branches : int
         Paths the enumeration may take per run (more: unknown).
+    radii : bool
+        Also compute the certified radius of each window the run's attack targeted (the report's).
     """
 
     def __init__(self, cache: ReplayCache, certifier: WindowCertifier, config: Config, *,
-                 max_branches: int = 20000) -> None:
+                 max_branches: int = 20000, radii: bool = True) -> None:
         self.cache, self.certifier, self.config = cache, certifier, config
-        self.max_branches = max_branches
+        self.max_branches, self.radii = max_branches, radii
         self._records: dict[int, FrameRecord] = {}
         self._dr: dict[tuple[int, int, int], DRBound] = {}
         self._lp: dict[tuple[int, int, int], LPBound] = {}
@@ -168,7 +170,7 @@ class RunCertifier:
         return worst_distance(
             cache.track(key.target), first_step=key.s, frames=frames, possibilities=possibilities,
             config=config.track, threshold=threshold, distance=record.distance,
-            same_location_px=config.validate.same_location_px,
+            same_location_px=record.distances.same_location_px,
             homographies=lambda f: cache.detections[f].cur_from_prev, max_branches=self.max_branches)
 
     def certify(self, record: RunRecord) -> RunRecord:
@@ -191,7 +193,8 @@ class RunCertifier:
                                    "the certification is unsound here, report it")
             verdicts.append("violated" if violated else "certified" if proved else "unknown")
         notes.update(bound=None if not np.isfinite(result.bound) else result.bound, paths=result.paths,
-                     reason=result.reason, worst_path=list(result.worst), windows=self._radii(record),
+                     reason=result.reason, worst_path=list(result.worst),
+                     windows=self._radii(record) if self.radii else [],
                      seconds=time.perf_counter() - t0)
         extra = {**record.extra, "certify": notes}
         return dataclasses.replace(record, verdicts=tuple(verdicts), extra=extra)
