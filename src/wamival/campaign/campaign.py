@@ -38,6 +38,7 @@ from wamival.config import Config
 from wamival.validate.records import RunKey, RunRecord
 
 __all__ = [
+    "ATTACKS_DIRNAME",
     "CACHE_DIRNAME",
     "cache_for",
     "campaign_run_config",
@@ -58,6 +59,8 @@ __all__ = [
 ]
 
 CACHE_DIRNAME = "cache"
+#: Where an image-space campaign writes each run's attacked scene directory.
+ATTACKS_DIRNAME = "attacks"
 
 
 @dataclass(frozen=True)
@@ -85,6 +88,10 @@ class WorkerSpec:
     config: dict[str, Any]
     threads: int = 1
     certify: bool = False
+    #: threat = "image": the scene directory, the ``[image]`` table and where attacks are written
+    scene: str | None = None
+    image: dict[str, Any] | None = None
+    attacks_dir: str | None = None
 
 
 def load_campaign_models(models: str | None, cnn: Any = None):  # -> DetectorModels
@@ -107,13 +114,16 @@ class CampaignWorker:
     state fresh), so a run's record does not depend on which runs the worker did before.
     """
 
-    def __init__(self, config: Config, models: Any, cache: Any, *, certify: bool = False) -> None:
+    def __init__(self, config: Config, models: Any, cache: Any, *, certify: bool = False,
+                 image: Any = None) -> None:
         self.config = config
         self.models = models
         self.cache = cache
         self.wrappers: dict[str, Any] = {}
         self.certify = certify
         self._certifier: Any = None
+        #: threat = "image": a :class:`wamival.imagespace.worker.ImageWorker` (None: the window model)
+        self.image = image
 
     def certifier(self):  # -> RunCertifier
         """The run certifier of this worker (its window bounds memoised across the worker's runs)."""
@@ -144,6 +154,10 @@ def load_worker(spec: WorkerSpec) -> CampaignWorker:
     config = Config.from_dict(spec.config)
     worker = CampaignWorker(config, load_campaign_models(spec.models, config.cnn),
                             ReplayCache.load(spec.cache_dir, config=config), certify=spec.certify)
+    if spec.image is not None:
+        from wamival.imagespace.worker import load_image_worker
+
+        worker.image = load_image_worker(spec, worker.cache)
     # any setting wraps the networks; auto fits every norm, whatever engine the campaign names
     probe = Adversary(worker.models, config, engine="auto", wrappers=worker.wrappers)
     for net in ("dr", "lp"):
@@ -157,6 +171,8 @@ def run_task(worker: CampaignWorker, task: CampaignTask) -> RunRecord:
     from wamival.validate.test import run_test
 
     k, v = task.key, worker.config.validate
+    if worker.image is not None:
+        return worker.image.run(worker, task)
     record = run_test(worker.cache, k.target, k.s, k.k, strategy=make_strategy(k.strategy),
                       adversary=worker.adversary(k.norm, k.attack_budget), thresholds=task.thresholds,
                       distance=v.distance, same_location_px=v.same_location_px)
@@ -252,7 +268,14 @@ def prepare_campaign(campaign: CampaignConfig, *, config: Config, out: str | Pat
     # an unavailable cnn.device or cnn.precision fails here, before the store or the cache is made
     inference_nets(models, precision=run_config.cnn.precision, device=run_config.cnn.device)
     points = {t: truths[first].position_of(t) for t in targets}
-    store_config = {"campaign": dataclasses.asdict(campaign), "config": run_config.to_dict(),
+    campaign_dict = dataclasses.asdict(campaign)
+    if campaign.threat == "window":  # the window model's stores stay those of before the threat key
+        del campaign_dict["threat"], campaign_dict["image"]
+    else:
+        from wamival.imagespace.threat import check_patch_fits
+
+        check_patch_fits(campaign.image, tuple(scene.shape))
+    store_config = {"campaign": campaign_dict, "config": run_config.to_dict(),
                     "models_sha256": models_digest(models), "inputs": scene_digests(campaign.scene)}
     store = open_store(out / STORE_FILENAME, store_config, resume=resume,
                        fixed={"cnn.precision": run_config.cnn.precision})
@@ -371,6 +394,9 @@ def run_campaign(
         t1 = time.perf_counter()
         spec = WorkerSpec(str(cache.directory), c.models, prepared.config.to_dict(),
                           threads=1 if executor.workers > 1 else 2, certify=c.certify)
+        if c.threat == "image":
+            spec = dataclasses.replace(spec, scene=c.scene, image=dataclasses.asdict(c.image),
+                                       attacks_dir=str(prepared.out / ATTACKS_DIRNAME))
         tasks = [CampaignTask(key, tuple(c.thresholds)) for key in c.run_keys(prepared.targets)]
         summary = run_into_store(prepared.store, tasks, run_task, key_of=task_key, setup=load_worker,
                                  setup_arg=spec, executor=executor, retry_failed=retry_failed,

@@ -11,6 +11,7 @@ Example::
     seed = 0                     # target sampling
     trackers = ["paper"]         # systems under test: paper | multi; both run the same grid
     certify = false              # true: every run also gets the verdict violated | certified | unknown
+    threat = "window"            # window (the paper's: each CNN window on its own) | image (frame pixels)
     # any key of the [validate] section, for every run:
     steps = 30                   # track length
     starts = [5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20]   # s, 1-based track steps
@@ -24,6 +25,8 @@ Example::
     norms = ["linf"]             # validate.norm: linf | l2 | l0
     attack_budgets = [0.1]       # validate.attack_budget: budgets epsilon_0 (> 0; <= 1 under l0)
     thresholds = [50.0]          # validate.threshold: E, in the unit of the chosen distance
+    # with threat = "image" the budgets are grey levels of the uint8 frames (wamival.imagespace.threat),
+    # and an [image] table sets the region (frame | patch | road), patch_px, rounds, steps, ...
 
 A campaign is its own keys (``scene``, ``models``, ``targets``, ``start_frame``, ``seed``,
 ``trackers``), the
@@ -49,6 +52,7 @@ import numpy as np
 
 from wamival.config import RENAMED_KEYS, ValidateConfig, parse_value, replace_section
 from wamival.errors import InputError, reading, require_file
+from wamival.imagespace.threat import THREATS, ImageThreat, check_image_budget
 from wamival.types import GroundTruth
 from wamival.validate.records import RunKey
 from wamival.vocab import engine_norms
@@ -71,7 +75,7 @@ GRID_AXES: dict[str, str] = {
 }
 #: The campaign's own keys, beside the ``validate`` keys and the grid's axes.
 CAMPAIGN_KEYS: tuple[str, ...] = ("scene", "models", "targets", "start_frame", "seed", "trackers",
-                                  "certify")
+                                  "certify", "threat", "image")
 #: The systems under test a campaign can run (``track.tracker`` values).
 TRACKERS: tuple[str, ...] = ("paper", "multi")
 #: Keys a campaign file no longer takes, and the key to write instead.
@@ -125,6 +129,12 @@ class CampaignConfig:
     certify : bool
         Give every run the three-valued verdict ``violated``, ``certified`` or ``unknown``
         (:mod:`wamival.certify.run`): sound bounds on the CNNs over the whole budget, lifted to the track.
+    threat : {"window", "image"}
+        The threat model: ``window`` (the paper's, each CNN input window perturbed on its own) or
+        ``image`` (the attacker writes the attacked frames' pixels; :mod:`wamival.imagespace`). Under
+        ``image`` the attack budgets are grey levels (L_inf, L_2) or pixels per frame (L_0).
+    image : ImageThreat
+        The image-space attacker's region and search (the ``[image]`` table; used with ``image``).
     """
 
     scene: str
@@ -137,6 +147,8 @@ class CampaignConfig:
     seed: int = 0
     trackers: tuple[str, ...] = ("paper",)
     certify: bool = False
+    threat: str = "window"
+    image: ImageThreat = field(default_factory=ImageThreat)
 
     def __post_init__(self) -> None:
         _require(bool(self.scene), "scene", "must name the scene directory")
@@ -157,8 +169,21 @@ class CampaignConfig:
             _require(key in plural, "axes", f"has no axis {key!r}; the axes are {', '.join(GRID_AXES)}")
             _require(len(values) > 0, plural[key], "must not be empty")
             _require(_distinct(values), plural[key], f"lists a value twice: {list(values)}")
+        _require(self.threat in THREATS, "threat", f"must be {' or '.join(THREATS)}, got {self.threat!r}")
+        image = self.threat == "image"
         for strategy, norm, budget in itertools.product(self.strategies, self.norms, self.attack_budgets):
-            self._check(plural, strategy=strategy, norm=norm, attack_budget=budget)
+            # an image-space budget is in grey levels, checked by the image threat model
+            self._check(plural, strategy=strategy, norm=norm, attack_budget=1.0 if image else budget)
+            if image:
+                check_image_budget(norm, budget, key="campaign: attack_budgets")
+        if image:
+            _require(self.strategies == ("miss",), "strategies", "must be [\"miss\"] with threat = \"image\" "
+                     f"(the image-space attack makes the target's detections disappear), got "
+                     f"{list(self.strategies)}")
+            _require(not self.certify, "certify", "must be false with threat = \"image\" (the bounds are over "
+                     "the window model's budget ball, not over frame pixels)")
+            _require(self.trackers == ("paper",), "trackers", "must be [\"paper\"] with threat = \"image\" "
+                     f"(the image-space attack follows the single-target tracker), got {list(self.trackers)}")
         for threshold in self.thresholds:
             self._check(plural, threshold=threshold)
         if v.engine != "auto":
@@ -288,9 +313,11 @@ def _own_keys(own: dict[str, Any]) -> dict[str, Any]:
         out["sample_targets"] = targets
     else:
         out["targets"] = parse_value(CampaignConfig, "targets", targets, key="targets")
-    for name in ("scene", "models", "start_frame", "seed", "trackers", "certify"):
+    for name in ("scene", "models", "start_frame", "seed", "trackers", "certify", "threat"):
         if name in own:
             out[name] = parse_value(CampaignConfig, name, own[name], key=name)
+    if "image" in own:
+        out["image"] = ImageThreat.from_dict(own["image"])
     return out
 
 

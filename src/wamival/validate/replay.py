@@ -381,7 +381,11 @@ def build_cache(
         if missing:
             raise ValueError(f"the scene ends before frame {missing[0]}; tracks of {steps} steps from "
                              f"frame {start_frame} need frames up to {last}")
+        import torch
+
         write_json_atomic(tmp / META_FILE, {
+            # the CNNs' float results depend on the thread count: an image-space run reruns the detector
+            "torch_threads": torch.get_num_threads(),
             "format": CACHE_FORMAT, "first_frame": first, "last_frame": last,
             "start_frame": start_frame, "steps": steps, "key": key,
             "targets": {str(int(t)): [float(v) for v in np.asarray(xy).reshape(2)]
