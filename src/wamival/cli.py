@@ -30,6 +30,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "wamival.dnntest.commands",
     "wamival.campaign.commands",
     "wamival.report.commands",
+    "wamival.imagespace.commands",
 )
 
 

@@ -38,6 +38,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="Q2 counts Test(s,k+1) as deviating less only when below Test(s,k) by more than X (px; "
         "steps for the count distance; default 0.5)",
     )
+    parser.add_argument(
+        "--window", metavar="WINDOW_DIR", default=None,
+        help="with an image-space campaign (threat = \"image\"): the window-model campaign of the same grid "
+        "to compare it with in REPORT_DIR/threats.html",
+    )
     parser.set_defaults(func=run)
 
 
@@ -67,6 +72,37 @@ def frame_source(config: Any, records: list) -> Any:
         return image
 
     return frame
+
+
+def _window_records(window: str | None) -> list | None:
+    """The runs of the window-model campaign named by ``--window`` (its DIR or its results.sqlite)."""
+    from wamival.campaign.store import STORE_FILENAME, load_store
+
+    if window is None:
+        return None
+    path = Path(window)
+    path = path if path.is_file() else path / STORE_FILENAME
+    if not path.exists():
+        raise FileNotFoundError(f"--window: no results store at {path}; give the --out directory of the "
+                                "window-model campaign")
+    with load_store(path) as store:
+        records = store.records()
+    if any(r.extra.get("threat") == "image" for r in records):
+        raise ValueError(f"--window {window} is an image-space campaign; give the window-model one")
+    return records
+
+
+def _realisable_rows(window: str | None) -> list | None:
+    """The rows of ``wamival realise``'s CSV in the window campaign's directory, when it wrote one."""
+    import csv
+
+    from wamival.imagespace.commands import REALISABLE_CSV
+
+    path = None if window is None else Path(window) / REALISABLE_CSV
+    if path is None or not path.is_file():
+        return None
+    with path.open(encoding="utf-8", newline="") as fh:
+        return list(csv.DictReader(fh))
 
 
 def run(args: argparse.Namespace, config: Config) -> int:
@@ -113,6 +149,14 @@ def run(args: argparse.Namespace, config: Config) -> int:
             title="wamival reliability report" + (f" ({tracker} tracker)" if tracker else ""),
         )
         written[tracker] = (records, analysis)
+        if any(r.extra.get("threat") == "image" for r in records) or args.window:
+            from wamival.report.threats import write_threat_comparison
+
+            page = write_threat_comparison(records, _window_records(args.window),
+                                           out / tracker if tracker else out,
+                                           scene_dir=_campaign_section(campaign_config).get("scene"),
+                                           realisable=_realisable_rows(args.window))
+            print(f"threat models: {page.resolve()}")
     if "" not in written:
         from wamival.report.compare import write_comparison
 
