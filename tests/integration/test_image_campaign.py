@@ -141,15 +141,18 @@ def test_patch_larger_than_the_frame_fails_before_any_work(
     assert not (tmp_path / "out" / "cache").exists()
 
 
-def test_report_compares_the_threat_models_on_the_same_grid(image_campaign: Path, scene_dir: Path,
-                                                            tmp_path: Path) -> None:
+def test_report_compares_the_threat_models_on_the_same_grid(
+    image_campaign: Path, scene_dir: Path, tmp_path: Path
+) -> None:
     import re
 
     import cv2
 
     from wamival.cli import main
 
-    window = CAMPAIGN.split("threat =")[0].replace("attack_budgets = [40.0]", f"attack_budgets = [{40 / 255!r}]")
+    window = CAMPAIGN.split("threat =")[0].replace(
+        "attack_budgets = [40.0]", f"attack_budgets = [{40 / 255!r}]"
+    )
     campaign = tmp_path / "window.toml"
     campaign.write_text(f'scene = "{scene_dir}"\n{window}', encoding="utf-8")
     assert main(["campaign", str(campaign), "--out", str(tmp_path / "window"), "--workers", "1"]) == 0
@@ -157,10 +160,14 @@ def test_report_compares_the_threat_models_on_the_same_grid(image_campaign: Path
     rows = (tmp_path / "window" / "realisable.csv").read_text(encoding="utf-8").splitlines()
     assert rows[0].startswith("target,s,k,norm,attack_budget,perturbed_windows") and len(rows) == 2
     report = tmp_path / "report"
-    assert main(["report", str(image_campaign), "--out", str(report), "--window", str(tmp_path / "window")]) == 0
+    assert (
+        main(["report", str(image_campaign), "--out", str(report), "--window", str(tmp_path / "window")]) == 0
+    )
     page = (report / "threats.html").read_text(encoding="utf-8")
     assert "The same (target, s, k) under both threat models" in page
-    cells = re.search(r"<td class=\"text\">miss linf budget 0.156863 / miss linf budget 40</td>((?:<td>\d+</td>){4})", page)
+    cells = re.search(
+        r"<td class=\"text\">miss linf budget 0.156863 / miss linf budget 40</td>((?:<td>\d+</td>){4})", page
+    )
     assert cells is not None, page
     assert sum(int(n) for n in re.findall(r"\d+", cells.group(1))) == 4
     assert re.search(r"Realised bit for bit: \d/1 \(\d+ %\); same verdict: \d/1", page), page
