@@ -1,9 +1,10 @@
 """Track quality of the multi-target tracker beside the paper's tracker, on scene seeds not tuned on.
 
-The multi-target tracker's defaults (``track.multi_gate``, ``confirm_*``, ``delete_misses``,
-``init_velocity_std``) were chosen on the default-preset scene of seed 3; the default ``--seeds`` here are
-others. For each seed (default preset, ``--density`` times its moving traffic), two streams of detections
-simulated from the ground truth with the scene's true homographies:
+The multi-target tracker's defaults (the IMM, the joint assignment, the likelihood cost and their keys)
+were chosen on the default-preset scenes of seeds 3-7 (bench/mtt_diagnose.py says why tracks are lost);
+the default ``--seeds`` here (41-46) were used for nothing else. For each seed (default preset,
+``--density`` times its moving traffic), two streams of detections simulated from the ground truth with
+the scene's true homographies:
 
 - ``default``: the moving vehicles with 1 px noise, 10 % misses and 20 clutter detections per megapixel
   per frame (:func:`wamival.track.evaluate.detections_from_truth`, as bench/track_quality.py);
@@ -21,7 +22,10 @@ frame (nearest within ``track.hold_distance_px``). Both are scored over the same
 - for the multi-target tracker over all its confirmed tracks on those frames: MOTA, IDF1, ID switches,
   HOTA (``wamival evaluate-tracks``'s libraries, match within 10 px).
 
-Run: ``.venv/bin/python bench/mtt_quality.py`` (about 4 minutes on a 2-core container).
+The tracks scored by MOTA / IDF1 / HOTA are the ones ``wamival track --all`` writes (a deleted track's
+tail after its last detection left out, ``track.multi_write_tails``).
+
+Run: ``.venv/bin/python bench/mtt_quality.py`` (about 10 minutes on a 2-core container).
 """
 
 from __future__ import annotations
@@ -93,6 +97,28 @@ def gap_detections(truths, homographies, shape, rng, *, noise: float) -> tuple[l
     return out, detected
 
 
+def scene_truths(seed: int, last: int, params=None) -> tuple[list, dict, tuple[int, int]]:
+    """The default-preset scene's ground truth of frames 1..last, its true homographies and frame shape."""
+    scene = make_scene("default", seed=seed, frames=last, params=params)
+    truths, homographies = [], {}
+    for frame in scene:
+        truths.append(frame.truth)
+        if frame.cur_from_prev is not None:
+            homographies[frame.index] = frame.cur_from_prev
+    return truths, homographies, scene.shape
+
+
+def simulated_streams(truths, homographies, shape, seed: int) -> dict[str, tuple[list, dict | None]]:
+    """The ``default`` and ``gaps`` streams of a scene (module docstring), with the gaps' detected masks."""
+    rng = np.random.default_rng(seed + 2)
+    default = detections_from_truth(truths, homographies, frame_shape=shape, rng=rng, noise_px=1.0,
+                                    miss_rate=0.1, clutter_per_mpx=20.0)
+    return {
+        "default": (default, None),
+        "gaps": gap_detections(truths, homographies, shape, np.random.default_rng(seed + 3), noise=1.0),
+    }
+
+
 def _errors(track, truths, vid) -> np.ndarray:
     return np.array([np.hypot(*(s.mean[:2] - truths[s.frame - 1].position_of(vid))) for s in track.steps])
 
@@ -114,7 +140,7 @@ def score(tracks: dict[int, object], truths, steps: int, detected: dict | None) 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, nargs="+", default=[21, 22, 23])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[41, 42, 43, 44, 45, 46])
     parser.add_argument("--start", type=int, default=6)
     parser.add_argument("--steps", type=int, default=30)
     parser.add_argument("--density", type=float, default=1.0)
@@ -138,29 +164,9 @@ def main(argv: list[str] | None = None) -> int:
         params = preset("default")
         if args.density != 1.0:
             params = params.replace(moving_per_km_lane=params.moving_per_km_lane * args.density)
-        scene = make_scene("default", seed=seed, frames=last, params=params)
-        truths, homographies = [], {}
-        for frame in scene:
-            truths.append(frame.truth)
-            if frame.cur_from_prev is not None:
-                homographies[frame.index] = frame.cur_from_prev
-        shape = scene.shape
+        truths, homographies, shape = scene_truths(seed, last, params)
         targets = visible_moving_targets(truths, start_frame=args.start, steps=args.steps, frame_shape=shape)
-        streams = {
-            "default": (
-                detections_from_truth(
-                    truths,
-                    homographies,
-                    frame_shape=shape,
-                    rng=np.random.default_rng(seed + 2),
-                    noise_px=1.0,
-                    miss_rate=0.1,
-                    clutter_per_mpx=20.0,
-                ),
-                None,
-            ),
-            "gaps": gap_detections(truths, homographies, shape, np.random.default_rng(seed + 3), noise=1.0),
-        }
+        streams = simulated_streams(truths, homographies, shape, seed)
         for name, (dets, detected) in streams.items():
             ours = run_multi_tracker(dets, config=multi, last_frame=last)
             multi_tracks, paper_tracks = {}, {}
@@ -176,7 +182,9 @@ def main(argv: list[str] | None = None) -> int:
                 paper_tracks[vid] = run_tracker(window, start_xy=start, start_frame=args.start, config=paper)
             m_tracked, m_kept = score(multi_tracks, truths, args.steps, detected)
             p_tracked, p_kept = score(paper_tracks, truths, args.steps, detected)
-            rows = confirmed_rows(ours, first_frame=args.start, last_frame=last)
+            rows = confirmed_rows(
+                ours, first_frame=args.start, last_frame=last, tails=multi.multi_write_tails
+            )
             metrics = evaluate_tracks(rows, truths[args.start - 1 : last], frame_shape=shape)
             n = len(targets)
             line = (
@@ -215,6 +223,16 @@ def main(argv: list[str] | None = None) -> int:
             f"mean HOTA {np.mean(totals[f'{name}.hota']):.3f}",
         ]
         print("  " + ", ".join(parts))
+        per_seed = np.array(totals[f"{name}.multi_{'kept' if name == 'gaps' else 'tracked'}"]) / np.array(
+            totals[f"{name}.targets"]
+        )
+        idf1 = np.array(totals[f"{name}.idf1"])
+        std = per_seed.std(ddof=1) if len(per_seed) > 1 else 0.0
+        print(
+            f"  {'':<7} spread over seeds: multi {'kept' if name == 'gaps' else 'tracked'} "
+            f"{per_seed.min():.1%}-{per_seed.max():.1%} (std {std:.1%}), "
+            f"IDF1 {idf1.min():.3f}-{idf1.max():.3f}"
+        )
     return 0
 
 

@@ -235,34 +235,40 @@ class TrackConfig:
     # The system under test: "paper" (the single-target tracker above) or "multi" (wamival.track.multi:
     # global nearest neighbour over every track, M-of-N confirmation, deletion). Keys below: multi only.
     tracker: str = "paper"
-    multi_gate: float = 2.0
+    # Defaults of the multi-target tracker chosen on scene seeds 3-7 (bench/mtt_quality.py; measured on
+    # other seeds in BENCHMARKS.md). The session-2 tracker is multi_motion cv, multi_association
+    # confirmed_first, multi_cost distance, multi_gate 2, multi_sigma_q 3, multi_sigma_r 5.
+    multi_gate: float = 3.0
     init_velocity_std: float = 15.0
     confirm_hits: int = 3
     confirm_window: int = 4
     delete_misses: int = 4
-    # The multi-target tracker's own noise (the paper tracker keeps sigma_q / sigma_r) and association
-    # cost: "likelihood" (d^2 + ln|S| against the density of clutter and new targets, PDA's weights) or
-    # "distance" (the bare Mahalanobis distance, a miss costs multi_gate; the default). The likelihood
-    # cost's best set on scene seed 3 (multi_sigma_r 1.5, multi_gate 4, prob_detect 0.75,
-    # clutter_per_mpx 200) did not beat the defaults on unseen seeds (BENCHMARKS.md).
-    multi_sigma_q: float = 3.0
-    multi_sigma_r: float = 5.0
-    multi_cost: str = "distance"
-    prob_detect: float = 0.75
-    clutter_per_mpx: float = 200.0
+    # The multi-target tracker's own noise (the paper tracker keeps sigma_q / sigma_r; the scene's
+    # detections have about 1 px noise) and association cost: "likelihood" (-2 ln of P_D N(z; Hx, S) over
+    # the density of clutter and new targets, a miss -2 ln(1 - P_D P_G)) or "distance" (the bare
+    # Mahalanobis distance, a miss costs multi_gate).
+    multi_sigma_q: float = 0.5
+    multi_sigma_r: float = 1.0
+    multi_cost: str = "likelihood"
+    prob_detect: float = 0.9
+    clutter_per_mpx: float = 500.0
     hold_distance_px: float = 10.0
     warmup_frames: int = 5
     # The multi-target tracker's motion model: "cv" (one near-constant-velocity filter, multi_sigma_q) or
     # "imm" (wamival.track.imm: a quiet mode with multi_sigma_q and a manoeuvre mode with imm_sigma_q,
-    # switching with probabilities imm_enter / imm_leave per frame).
-    multi_motion: str = "cv"
+    # switching with probabilities imm_enter / imm_leave per frame: the scene's vehicles turn and brake
+    # within a frame).
+    multi_motion: str = "imm"
     # "confirmed_first": confirmed tracks take their detections before tentative ones (Stone Soup's
     # MultiTargetTracker with a MultiMeasurementInitiator); "joint": one assignment over all live tracks,
     # so that a confirmed track cannot take a detection that a neighbour's tentative track explains better.
-    multi_association: str = "confirmed_first"
+    multi_association: str = "joint"
+    # Tracks CSV (wamival track --all) and evaluate: also write a deleted track's coasted steps after its
+    # last detection (false positives where a vehicle stopped or left the frame)
+    multi_write_tails: bool = False
     imm_sigma_q: float = 10.0
-    imm_enter: float = 0.05
-    imm_leave: float = 0.3
+    imm_enter: float = 0.1
+    imm_leave: float = 0.15
 
     def __post_init__(self) -> None:
         _require(self.tracker in ("paper", "multi"), "track.tracker", "must be paper or multi")

@@ -257,7 +257,8 @@ def run(args: argparse.Namespace, config: Config) -> int:
         if args.all:
             from wamival.track.multi_io import write_tracks_csv
 
-            n = write_tracks_csv(args.out, result, first_frame=args.frame, last_frame=last)
+            n = write_tracks_csv(args.out, result, first_frame=args.frame, last_frame=last,
+                                 tails=track_config.multi_write_tails)
             print(f"wrote {args.out}: {n} confirmed tracks on frames {args.frame}..{last}", file=sys.stderr)
             plan.mark()
             return 0

@@ -4,8 +4,12 @@ Columns: ``frame,track_id,x,y,vx,vy,confirmed,detection_key,detection_index,dist
 x = column, y = row in pixels of that frame; ``confirmed`` is 0 on the steps before the track's
 confirmation (its tentative start), 1 after; ``detection_index`` is -1 and ``detection_key`` empty where
 the track coasted; ``deleted`` is 1 on a track's last row when the tracker deleted it there. Rows are
-sorted by frame, then track id. Only the first four columns are needed to read a file back
-(:func:`read_tracks_csv`), so tracks written by another tracker can be evaluated too.
+sorted by frame, then track id. A deleted track's *tail*, the coasted steps after its last detection up
+to its deletion, is left out unless ``tails=True`` (``track.multi_write_tails``): the tracker gave those
+predictions up, and a vehicle that stopped or left the frame would otherwise be written on for
+``track.delete_misses`` frames, false positives to any MOT metric. Only the first four columns are
+needed to read a file back (:func:`read_tracks_csv`), so tracks written by another tracker can be
+evaluated too.
 """
 
 from __future__ import annotations
@@ -30,23 +34,41 @@ COLUMNS = (
 REQUIRED = COLUMNS[:4]
 
 
+def _written_rows(
+    result: MultiTrackResult, first_frame: int | None, last_frame: int | None, tails: bool
+):
+    """(frame record, its detections, the row indices to write) per frame in range."""
+    ids = result.confirmed_ids()
+    last_hit: dict[int, int] = {}
+    deleted: set[int] = set()
+    for ft in result.frames:
+        for track_id in ft.ids[ft.detection_index >= 0]:
+            last_hit[int(track_id)] = ft.frame
+        deleted.update(int(i) for i in ft.ids[ft.deleted])
+    for ft, fd in zip(result.frames, result.detections, strict=True):
+        lo = ft.frame if first_frame is None else first_frame
+        hi = ft.frame if last_frame is None else last_frame
+        if not lo <= ft.frame <= hi:
+            continue
+        keep = np.isin(ft.ids, ids)
+        if not tails:
+            keep &= ~np.array([int(i) in deleted and ft.frame > last_hit[int(i)] for i in ft.ids], bool)
+        yield ft, fd, np.flatnonzero(keep)
+
+
 def write_tracks_csv(
     path: str | os.PathLike[str], result: MultiTrackResult, *, first_frame: int | None = None,
-    last_frame: int | None = None,
+    last_frame: int | None = None, tails: bool = False,
 ) -> int:
     """Write the steps of every track confirmed at some frame, in frames ``first_frame..last_frame``
-    (default: all), atomically. Returns the number of tracks written."""
-    ids = result.confirmed_ids()
+    (default: all), atomically; a deleted track's tail only with ``tails`` (module docstring). Returns the
+    number of tracks written."""
     written: set[int] = set()
     with atomic_path(path) as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
         writer = csv.writer(fh)
         writer.writerow(COLUMNS)
-        for ft, fd in zip(result.frames, result.detections, strict=True):
-            if (first_frame is not None and ft.frame < first_frame) or (
-                last_frame is not None and ft.frame > last_frame
-            ):
-                continue
-            for k in np.flatnonzero(np.isin(ft.ids, ids)):
+        for ft, fd, rows in _written_rows(result, first_frame, last_frame, tails):
+            for k in rows:
                 index = int(ft.detection_index[k])
                 written.add(int(ft.ids[k]))
                 writer.writerow([
@@ -77,16 +99,15 @@ class TrackRows:
         return self.track_id[sel], self.xy[sel]
 
 
-def confirmed_rows(result: MultiTrackResult, *, first_frame: int, last_frame: int) -> TrackRows:
+def confirmed_rows(
+    result: MultiTrackResult, *, first_frame: int, last_frame: int, tails: bool = False
+) -> TrackRows:
     """The rows :func:`write_tracks_csv` writes (frame, track id, position), without the file."""
-    confirmed = result.confirmed_ids()
     frames, ids, xy = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)], [np.zeros((0, 2))]
-    for ft in result.frames:
-        if first_frame <= ft.frame <= last_frame:
-            keep = np.isin(ft.ids, confirmed)
-            frames.append(np.full(int(keep.sum()), ft.frame, np.int64))
-            ids.append(ft.ids[keep])
-            xy.append(ft.mean[keep, :2])
+    for ft, _, rows in _written_rows(result, first_frame, last_frame, tails):
+        frames.append(np.full(len(rows), ft.frame, np.int64))
+        ids.append(ft.ids[rows])
+        xy.append(ft.mean[rows, :2])
     return TrackRows(np.concatenate(frames), np.concatenate(ids), np.concatenate(xy))
 
 

@@ -21,8 +21,10 @@ from wamival.types import Detection, FrameDetections
 
 filterpy_kalman = pytest.importorskip("filterpy.kalman", reason="filterpy is a dev dependency")
 
+# the distance cost with a gate no detection leaves: every frame's one detection is the track's
 CONFIG = TrackConfig(tracker="multi", multi_motion="imm", multi_sigma_q=0.7, imm_sigma_q=9.0, imm_enter=0.08,
-                     imm_leave=0.35, multi_sigma_r=1.5, init_velocity_std=12.0, multi_gate=1e6)
+                     imm_leave=0.35, multi_sigma_r=1.5, init_velocity_std=12.0, multi_gate=1e6,
+                     multi_cost="distance")
 
 
 def _manoeuvring_target(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -105,7 +107,7 @@ def test_one_mode_is_the_plain_kalman_filter():
     for t in range(15):
         xy = rng.uniform(0, 500, (12, 2))
         frames.append(FrameDetections(t + 1, _detections(xy), None if t == 0 else np.eye(3)))
-    cv = run_multi_tracker(frames, config=TrackConfig(tracker="multi", multi_sigma_q=3.0))
+    cv = run_multi_tracker(frames, config=TrackConfig(tracker="multi", multi_motion="cv", multi_sigma_q=3.0))
     imm = run_multi_tracker(frames, config=TrackConfig(tracker="multi", multi_motion="imm", multi_sigma_q=3.0,
                                                        imm_sigma_q=3.0))
     for a, b in zip(cv.frames, imm.frames, strict=True):

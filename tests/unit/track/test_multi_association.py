@@ -8,6 +8,11 @@ from wamival.config import TrackConfig
 from wamival.track.multi import run_multi_tracker
 from wamival.types import Detection, FrameDetections
 
+#: the scenario below is laid out for one constant-velocity model, the distance cost, gate 2 and
+#: sigma_q 3 / sigma_r 5
+KEYS = {"tracker": "multi", "multi_motion": "cv", "multi_cost": "distance", "multi_gate": 2.0,
+        "multi_sigma_q": 3.0, "multi_sigma_r": 5.0}
+
 
 def _two_vehicles() -> list[FrameDetections]:
     """Vehicle A drives along y = 100 from frame 1 (a confirmed track by frame 3); vehicle B appears
@@ -25,7 +30,8 @@ def _two_vehicles() -> list[FrameDetections]:
 
 
 def test_confirmed_first_lets_a_coasting_track_take_the_neighbours_detection():
-    result = run_multi_tracker(_two_vehicles(), config=TrackConfig(tracker="multi"))
+    first = TrackConfig(**KEYS, multi_association="confirmed_first")
+    result = run_multi_tracker(_two_vehicles(), config=first)
     ft = result.frame(7)
     b_id = result.born_from(5, result.detections[4].detections[1].key)
     a, b = (int(np.flatnonzero(ft.ids == i)[0]) for i in (1, b_id))
@@ -34,7 +40,7 @@ def test_confirmed_first_lets_a_coasting_track_take_the_neighbours_detection():
 
 
 def test_joint_assignment_leaves_the_neighbour_its_detection():
-    joint = TrackConfig(tracker="multi", multi_association="joint")
+    joint = TrackConfig(**KEYS, multi_association="joint")
     result = run_multi_tracker(_two_vehicles(), config=joint)
     ft = result.frame(7)
     b_id = result.born_from(5, result.detections[4].detections[1].key)
@@ -56,7 +62,7 @@ def test_without_tentative_tracks_both_orders_are_the_same():
         xy = start + vel * t + rng.normal(0, 1, (6, 2))
         dets = tuple(Detection(float(x), float(y), 1.0, "direct", j) for j, (x, y) in enumerate(xy))
         frames.append(FrameDetections(t, dets, None if t == 1 else np.eye(3)))
-    runs = [run_multi_tracker(frames, config=TrackConfig(tracker="multi", multi_association=a))
+    runs = [run_multi_tracker(frames, config=TrackConfig(**KEYS, multi_association=a))
             for a in ("confirmed_first", "joint")]
     for x, y in zip(*(r.frames for r in runs), strict=True):
         assert x.ids.tolist() == y.ids.tolist()

@@ -64,6 +64,16 @@ PERM = np.array([0, 2, 1, 3])  # ours [x, y, vx, vy] -> Stone Soup [x, vx, y, vy
 INV = np.argsort(PERM)
 T0 = datetime.datetime(2009, 1, 1)
 TRACE_LIMIT = 350.0  # between the traces of the confirmed tracks of that test after one miss
+#: What Stone Soup can build: one constant-velocity model, confirmed tracks associated first (the package
+#: defaults are the IMM and the joint assignment, tests/unit/track/test_imm.py and
+#: test_multi_association.py); with the session-2 defaults of the other keys unless a test sets them.
+STONE_SOUP_KEYS = {"tracker": "multi", "multi_motion": "cv", "multi_association": "confirmed_first"}
+SESSION2 = {"multi_gate": 2.0, "multi_sigma_q": 3.0, "multi_sigma_r": 5.0, "prob_detect": 0.75,
+            "clutter_per_mpx": 200.0}
+
+
+def _config(**keys) -> TrackConfig:
+    return TrackConfig(**{**STONE_SOUP_KEYS, **SESSION2, **keys})
 
 
 class _MissedMoreThan(Deleter):
@@ -253,20 +263,32 @@ def _compare(frames: list[FrameDetections], config: TrackConfig) -> tuple[int, i
 def test_same_tracks_as_stone_soup(seed, camera, cost):
     rng = np.random.default_rng(seed)
     frames = _scene(rng, n_frames=25, n_targets=8, clutter=4, miss=0.2, camera=camera)
-    config = TrackConfig(tracker="multi", multi_cost=cost)
+    config = _config(multi_cost=cost)
     n_states, n_confirmed = _compare(frames, config)
     assert n_confirmed > 100  # the comparison covered confirmed tracks, not only clutter
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_same_tracks_with_the_default_noise_gate_and_cost(seed):
+    """The package defaults of every key Stone Soup can build (noise, gate, likelihood cost, P_D, clutter
+    density, M-of-N, deletion), on a single-model tracker associating confirmed tracks first."""
+    frames = _scene(np.random.default_rng(20 + seed), n_frames=25, n_targets=8, clutter=4, miss=0.2,
+                    camera=True)
+    defaults = TrackConfig(**STONE_SOUP_KEYS)
+    assert defaults.multi_cost == "likelihood" and defaults.multi_sigma_r != SESSION2["multi_sigma_r"]
+    _, n_confirmed = _compare(frames, defaults)
+    assert n_confirmed > 100
 
 
 def test_the_likelihood_cost_is_not_the_distance_cost():
     """The likelihood check above is not the distance check again: on a scene with uncertain tracks
     (high process noise, dense clutter) the two costs assign differently."""
     frames = _scene(np.random.default_rng(5), n_frames=25, n_targets=8, clutter=12, miss=0.3, camera=True)
-    base = {"tracker": "multi", "multi_sigma_q": 6.0, "multi_gate": 3.0, "clutter_per_mpx": 400.0}
-    runs = [_ours(frames, TrackConfig(**base, multi_cost=c)) for c in ("distance", "likelihood")]
+    base = {"multi_sigma_q": 6.0, "multi_gate": 3.0, "clutter_per_mpx": 400.0}
+    runs = [_ours(frames, _config(**base, multi_cost=c)) for c in ("distance", "likelihood")]
     assigned = [{(f, k): v[2] for f, frame in enumerate(run) for k, v in frame.items()} for run in runs]
     assert assigned[0] != assigned[1]
-    _compare(frames, TrackConfig(**base, multi_cost="likelihood"))
+    _compare(frames, _config(**base, multi_cost="likelihood"))
 
 
 @pytest.mark.parametrize("carry_velocity", [True, False])
@@ -275,10 +297,10 @@ def test_same_tracks_other_parameters(carry_velocity, cost):
     """Other M-of-N, deletion, gate, prior and noise values, and the paper's velocity carry."""
     rng = np.random.default_rng(11)
     frames = _scene(rng, n_frames=30, n_targets=10, clutter=6, miss=0.3, camera=True)
-    config = TrackConfig(tracker="multi", confirm_hits=2, confirm_window=3, delete_misses=2, multi_gate=2.5,
-                         init_velocity_std=10.0, multi_sigma_q=4.0, multi_sigma_r=3.0,
-                         carry_velocity=carry_velocity, multi_cost=cost, prob_detect=0.8,
-                         clutter_per_mpx=40.0, initial_std=(5.0, 5.0, 5.0, 5.0), trace_limit=TRACE_LIMIT)
+    config = _config(confirm_hits=2, confirm_window=3, delete_misses=2, multi_gate=2.5,
+                     init_velocity_std=10.0, multi_sigma_q=4.0, multi_sigma_r=3.0,
+                     carry_velocity=carry_velocity, multi_cost=cost, prob_detect=0.8,
+                     clutter_per_mpx=40.0, initial_std=(5.0, 5.0, 5.0, 5.0), trace_limit=TRACE_LIMIT)
     _, n_confirmed = _compare(frames, config)
     assert n_confirmed > 50
     # both deletion rules of confirmed tracks were exercised
