@@ -29,6 +29,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "wamival.track.commands",
     "wamival.dnntest.commands",
     "wamival.campaign.commands",
+    "wamival.search.commands",
     "wamival.report.commands",
     "wamival.imagespace.commands",
 )

@@ -28,6 +28,8 @@ __all__ = [
     "INTERVALS",
     "MCDC_KINDS",
     "NORMS",
+    "SEARCH_METHODS",
+    "SEARCH_STRATEGIES",
     "STRATEGIES",
     "auto_engine",
     "engine_norms",
@@ -40,6 +42,12 @@ NORMS: tuple[str, ...] = ("linf", "l2", "l0")
 ENGINES: tuple[str, ...] = ("gradient", "lp", "l0")
 #: The adversary's strategies (:mod:`wamival.validate.adversary`): which windows, towards what goal.
 STRATEGIES: tuple[str, ...] = ("miss", "decoy", "shift")
+#: Strategies of the schedule search (:mod:`wamival.search`): the per-frame ones and ``hijack``, which
+#: needs a chosen neighbouring vehicle (so a grid campaign's ``strategies`` cannot list it).
+SEARCH_STRATEGIES: tuple[str, ...] = (*STRATEGIES, "hijack")
+#: Schedule search methods: greedy (beam of width 1), beam, and exhaustive enumeration (the exact
+#: reference on short horizons).
+SEARCH_METHODS: tuple[str, ...] = ("greedy", "beam", "exhaustive")
 #: The MC/DC family for DNNs: sign-sign, distance-sign, sign-value, distance-value.
 MCDC_KINDS: tuple[str, ...] = ("ss", "ds", "sv", "dv")
 #: The DeepGauge family (needs profiled activation ranges): k-multisection, neuron boundary, strong

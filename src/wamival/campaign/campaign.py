@@ -51,6 +51,7 @@ __all__ = [
     "models_digest",
     "prepare_campaign",
     "PreparedCampaign",
+    "replay_cache",
     "run_campaign",
     "run_task",
     "task_key",
@@ -342,25 +343,39 @@ def remove_stale_parts(directory: Path) -> list[Path]:
 
 def cache_for(prepared: PreparedCampaign, *, show_progress: bool | None = None):  # -> ReplayCache
     """The replay cache in ``OUT/cache``: reused when it was built from the same inputs, else rebuilt."""
+    c = prepared.campaign
+    return replay_cache(prepared.scene, c.scene, prepared.cache_dir or prepared.out / CACHE_DIRNAME,
+                        config=prepared.config, models=prepared.models, start_frame=c.first_frame,
+                        steps=c.validate.steps, start_points=prepared.start_points,
+                        show_progress=show_progress)
+
+
+def replay_cache(scene: Any, scene_dir: str | Path, directory: Path, *, config: Config, models: Any,
+                 start_frame: int, steps: int, start_points: dict[int, np.ndarray],
+                 show_progress: bool | None = None, replace: bool = True):  # -> ReplayCache
+    """The replay cache in ``directory``: reused when it was built from the same scene, weights,
+    detector configuration, track span and targets, else (re)built with one detector pass (with
+    ``replace`` false, an existing directory of other inputs is refused instead of replaced)."""
     from wamival.validate.replay import ReplayCache, build_cache, cache_key
 
-    c, cfg = prepared.campaign, prepared.config
-    detection = {k: cfg.to_dict()[k] for k in ("registration", "background", "candidates", "cnn", "refine")}
-    key = cache_key(str(Path(c.scene).resolve()), prepared.scene.metadata(), models_digest(prepared.models),
-                    detection,
-                    c.first_frame, c.validate.steps, {str(t): p for t, p in prepared.start_points.items()},
-                    {"warmup_frames": cfg.track.warmup_frames})
-    directory = prepared.cache_dir or prepared.out / CACHE_DIRNAME
+    sections = ("registration", "background", "candidates", "cnn", "refine")
+    detection = {k: config.to_dict()[k] for k in sections}
+    key = cache_key(str(Path(scene_dir).resolve()), scene.metadata(), models_digest(models), detection,
+                    start_frame, steps, {str(t): p for t, p in start_points.items()},
+                    {"warmup_frames": config.track.warmup_frames})
     if directory.is_dir():
         try:
-            cache = ReplayCache.load(directory, config=cfg)
+            cache = ReplayCache.load(directory, config=config)
         except (FileNotFoundError, ValueError):
             cache = None
         if cache is not None and cache.key == key:
             return cache
-    return build_cache(iter(prepared.scene), directory, config=cfg, models=prepared.models,
-                       start_frame=c.first_frame, steps=c.validate.steps, start_points=prepared.start_points,
-                       key=key, overwrite=True, show_progress=show_progress)
+        if not replace:
+            raise ValueError(f"{directory} is not a replay cache of this scene, these models, track span and "
+                             "targets; give a new cache directory (it is built there)")
+    return build_cache(iter(scene), directory, config=config, models=models, start_frame=start_frame,
+                       steps=steps, start_points=start_points, key=key, overwrite=True,
+                       show_progress=show_progress)
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,16 @@ Strategies
     ``shift_cells`` cells (3 px each) away from the tracker's prediction: the old peak's neighbourhood
     below delta_lp and the new cell above it. Direct detections have no regression to shift: the frame
     is left alone.
+``hijack``
+    Lead the track onto a chosen neighbouring vehicle and keep it there (:class:`Hijack`, given the
+    neighbour's position in every frame). Where the associated detection is already within
+    ``validate.same_location_px`` of the neighbour the frame is left alone (the track is held). Else,
+    when the associated detection is regressed and the neighbour lies in the same N_lp window (the
+    merged blobs of vehicles close together), its peak is moved onto the neighbour's cell
+    (``peak-move``); otherwise the associated detection is suppressed as under ``miss`` and the
+    rejected candidate inside the tracker's gate nearest the neighbour (and nearer to it than the
+    prediction) is pushed to "vehicle" as a lure. A frame with neither leaves the track coasting, so
+    its gate grows towards the neighbour.
 
 Budget and quantisation
 -----------------------
@@ -41,6 +51,7 @@ of the quantised perturbation.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -53,12 +64,13 @@ from wamival.dnntest.engines import make_engine
 from wamival.dnntest.engines.base import Engine, distance
 from wamival.dnntest.model import ModelWrapper
 from wamival.types import FrameRecord, TrackStep
-from wamival.vocab import ADVERSARY_CRITERIA, STRATEGIES, auto_engine, engine_norms, one_of
+from wamival.vocab import ADVERSARY_CRITERIA, SEARCH_STRATEGIES, auto_engine, engine_norms, one_of
 
 __all__ = [
     "Adversary",
     "Decoy",
     "engine_for",
+    "Hijack",
     "make_strategy",
     "Miss",
     "OutputGoal",
@@ -251,11 +263,105 @@ class Shift(Strategy):
         return [WindowAttack("lp", d.window, "peak-move", _neighbourhood(d.peak, g, exclude_near=new), new)]
 
 
-def make_strategy(name: str) -> Strategy:
-    """A strategy by name: ``miss``, ``decoy`` or ``shift``."""
+class Hijack(Strategy):
+    """Lead the track onto a neighbouring vehicle and keep it there (see the module notes).
+
+    Parameters
+    ----------
+    neighbour_xy : mapping of int to ndarray of shape (2,)
+        Frame -> the neighbour's position (x, y) in pixels of that frame (its ground truth, or its
+        clean track); frames without an entry are left alone.
+    hold_px : float, optional
+        The track holds the neighbour when its associated detection lies within this many pixels of it
+        (default ``validate.same_location_px``).
+    """
+
+    name = "hijack"
+
+    def __init__(self, neighbour_xy: Mapping[int, np.ndarray], *, hold_px: float | None = None) -> None:
+        self.neighbour_xy = {int(f): np.asarray(xy, np.float64).reshape(2) for f, xy in neighbour_xy.items()}
+        if hold_px is not None and not hold_px > 0:
+            raise ValueError(f"hijack: hold_px must be > 0 pixels, got {hold_px}")
+        self.hold_px = hold_px
+
+    def choose(self, record: FrameRecord, step: TrackStep, *, config: Config) -> list[WindowAttack]:
+        target = self.neighbour_xy.get(record.frame)
+        if target is None:
+            return []
+        hold = config.validate.same_location_px if self.hold_px is None else self.hold_px
+        d = _associated(record, step)
+        if d is not None and float(np.hypot(d.x - target[0], d.y - target[1])) <= hold:
+            return []
+        if d is not None and d.source == "regressed":
+            move = self._peak_onto(record, d, target, config)
+            if move is not None:
+                return [move]
+        attacks = [] if d is None else Miss().choose(record, step, config=config)
+        lure = self._lure(record, step, target, exclude=None if d is None else d.candidate, config=config)
+        return attacks + ([] if lure is None else [WindowAttack("dr", lure, "vehicle")])
+
+    @staticmethod
+    def _peak_onto(record: FrameRecord, d, target: np.ndarray, config: Config) -> WindowAttack | None:
+        """``peak-move`` of the detection's N_lp window onto the neighbour's cell, when the neighbour lies
+        in that window at least two cells from the peak and on one of the window's blobs (a peak off every
+        blob is no detection: :func:`wamival.detect.refine.detections_from_outputs`)."""
+        members = record.lp.members[d.window]
+        members = members[record.to_lp[members]]
+        boxes = record.candidates.bbox[members].astype(np.float64)
+        dx = np.maximum(np.maximum(boxes[:, 0] - target[0], target[0] - (boxes[:, 0] + boxes[:, 2] - 1)), 0)
+        dy = np.maximum(np.maximum(boxes[:, 1] - target[1], target[1] - (boxes[:, 1] + boxes[:, 3] - 1)), 0)
+        if not members.size or float(np.min(np.hypot(dx, dy))) > config.refine.peak_margin_px:
+            return None
+        g = config.cnn.lp_output
+        cell = config.cnn.lp_window / g
+        origin = record.lp.origins[d.window].astype(np.float64)
+        c, r = np.floor((target - origin) / cell).astype(int)
+        if not (0 <= r < g and 0 <= c < g):
+            return None
+        pr, pc = divmod(d.peak, g)
+        if max(abs(r - pr), abs(c - pc)) <= 1:
+            return None
+        new = int(r * g + c)
+        return WindowAttack("lp", d.window, "peak-move", _neighbourhood(d.peak, g, exclude_near=new), new)
+
+    @staticmethod
+    def _lure(record: FrameRecord, step: TrackStep, target: np.ndarray, *, exclude: int | None,
+              config: Config) -> int | None:
+        """The rejected candidate inside the gate nearest ``target`` and nearer to it than the prediction."""
+        from wamival.track.kalman import mahalanobis_many, measurement_model
+
+        if len(record.candidates) == 0:
+            return None
+        rejected = record.dr_prob < config.refine.dr_threshold
+        if exclude is not None:
+            rejected[exclude] = False
+        idx = np.flatnonzero(rejected)
+        if idx.size == 0:
+            return None
+        xy = record.candidates.xy[idx].astype(np.float64)
+        h, r = measurement_model(config.track.sigma_r)
+        inside = mahalanobis_many(step.predicted_mean, step.predicted_covariance, xy, H=h, R=r) \
+            <= config.track.gate
+        to_target = np.hypot(*(xy - target).T)
+        closer = to_target < float(np.hypot(*(step.predicted_mean[:2] - target)))
+        ok = np.flatnonzero(inside & closer)
+        if ok.size == 0:
+            return None
+        return int(idx[ok[int(np.argmin(to_target[ok]))]])
+
+
+def make_strategy(name: str, *, neighbour_xy: Mapping[int, np.ndarray] | None = None) -> Strategy:
+    """A strategy by name: ``miss``, ``decoy``, ``shift``, or ``hijack`` (which needs ``neighbour_xy``:
+    frame -> the neighbour's position, see :class:`Hijack`)."""
+    if name == "hijack":
+        if neighbour_xy is None:
+            raise ValueError("the hijack strategy needs a neighbouring vehicle to lead the track onto; it "
+                             "runs in `wamival search` (--neighbour ID, or the nearest vehicle by default) "
+                             'and in campaigns with mode = "search"')
+        return Hijack(neighbour_xy)
     strategies: dict[str, type[Strategy]] = {cls.name: cls for cls in (Miss, Decoy, Shift)}
     if name not in strategies:
-        raise ValueError(f"unknown strategy {name!r}; choose {one_of(STRATEGIES)}")
+        raise ValueError(f"unknown strategy {name!r}; choose {one_of(SEARCH_STRATEGIES)}")
     return strategies[name]()
 
 
