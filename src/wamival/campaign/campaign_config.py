@@ -64,6 +64,7 @@ __all__ = [
     "TRACKERS",
     "CampaignConfig",
     "eligible_targets",
+    "read_campaign_table",
     "resolve_targets",
     "validate_campaign",
 ]
@@ -266,15 +267,7 @@ class CampaignConfig:
     def from_toml(cls, path: str | Path, *, defaults: ValidateConfig | None = None) -> CampaignConfig:
         """Read a campaign file; errors name the file."""
         path = Path(path)
-        if not path.exists():
-            raise FileNotFoundError(f"campaign file {path} does not exist")
-        what = "a campaign TOML file (UTF-8)"
-        require_file(path, what)
-        try:
-            with reading(path, what):
-                data = tomllib.loads(path.read_text(encoding="utf-8"))
-        except tomllib.TOMLDecodeError as exc:
-            raise InputError(f"campaign file {path} is not valid TOML: {exc}") from None
+        data = read_campaign_table(path)
         try:
             return cls.from_dict(data, defaults=defaults, base_dir=path.parent)
         except ValueError as exc:
@@ -293,6 +286,20 @@ class CampaignConfig:
             for t in targets for strategy in self.strategies for norm in self.norms
             for budget in self.attack_budgets for s in v.starts for k in v.lengths
         ]
+
+
+def read_campaign_table(path: str | Path) -> dict[str, Any]:
+    """The TOML table of a campaign file; errors name the file."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"campaign file {path} does not exist")
+    what = "a campaign TOML file (UTF-8)"
+    require_file(path, what)
+    try:
+        with reading(path, what):
+            return tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"campaign file {path} is not valid TOML: {exc}") from None
 
 
 def _renamed_validate_keys() -> dict[str, str]:

@@ -71,7 +71,6 @@ def run(args: argparse.Namespace, config: Config) -> int:
         run_campaign,
         tracker_runs,
     )
-    from wamival.campaign.campaign_config import CampaignConfig
     from wamival.campaign.executors import check_ray_address, make_executor
 
     workers = default_workers() if args.workers is None else args.workers
@@ -80,7 +79,10 @@ def run(args: argparse.Namespace, config: Config) -> int:
     executor = make_executor(args.executor, workers=workers, ray_address=args.ray_address)
     if args.retry_failed and not args.resume:
         raise ValueError("--retry-failed continues a campaign: add --resume")
-    campaign = CampaignConfig.from_toml(args.campaign, defaults=config.validate)
+    from wamival.search.campaign import load_campaign
+
+    # mode = "search": the grid, then the schedule search over the same cache (wamival.search.campaign)
+    campaign, search = load_campaign(args.campaign, defaults=config.validate)
     if args.ray_address is not None:
         check_ray_address(args.ray_address)  # before any work: ray.init retries for minutes
     start = time.perf_counter()
@@ -110,6 +112,8 @@ def run(args: argparse.Namespace, config: Config) -> int:
             problems.append(f"campaign ({tracker} tracker): {s.pending} runs have no result because their "
                             f"workers died ({s.pending_reason}); they are not stored: run the same command "
                             "with --resume")
+        if search is not None:
+            problems.extend(_search(p, search, args, executor))
         failed, failed_lines = failure_summary(result.store_path)
         if failed:
             problems.append(f"campaign ({tracker} tracker): {failed} runs in the store failed; fix the cause "
@@ -120,3 +124,21 @@ def run(args: argparse.Namespace, config: Config) -> int:
         print("\n".join(problems), file=sys.stderr)
         return 2
     return 0
+
+
+def _search(prepared: Any, settings: Any, args: argparse.Namespace, executor: Any) -> list[str]:
+    """The schedule search of a ``mode = "search"`` campaign, after its grid; the problems to report."""
+    from wamival.campaign.executors import make_executor
+    from wamival.search.campaign import run_search_campaign
+
+    tracker = prepared.config.track.tracker
+    c = prepared.campaign
+    searches = len(prepared.targets) * len(c.norms) * len(c.attack_budgets)
+    if executor.workers > searches:  # no more workers than searches
+        executor = make_executor(args.executor, workers=searches, ray_address=args.ray_address)
+    r = run_search_campaign(prepared, settings, executor=executor)
+    print(f"campaign ({tracker} tracker): schedule search ({settings.method}, K = {settings.max_frames}, "
+          f"{', '.join(settings.strategies)}, steps {settings.first_step}..{settings.last_step}): {r.done} "
+          f"searches done, {r.kept} already there, {len(r.failed)} failed; {r.wall_s:.1f} s; results in "
+          f"{r.directory.resolve()}")
+    return [f"campaign ({tracker} tracker): search failed: {line}" for line in r.failed]

@@ -137,6 +137,7 @@ def run(args: argparse.Namespace, config: Config) -> int:
         if not records:
             raise ValueError(f"the store {path} has no runs yet; run (or resume) the campaign first")
         analysis = analyse(records, confidence=confidence, method=method, q2_tolerance=tolerance)
+        sections = _search_sections(path.parent, records)
         index = write_report(
             records,
             out / tracker if tracker else out,
@@ -147,6 +148,7 @@ def run(args: argparse.Namespace, config: Config) -> int:
             confidence=confidence,
             method=method,
             title="wamival reliability report" + (f" ({tracker} tracker)" if tracker else ""),
+            sections=sections,
         )
         written[tracker] = (records, analysis)
         if any(r.extra.get("threat") == "image" for r in records) or args.window:
@@ -164,3 +166,17 @@ def run(args: argparse.Namespace, config: Config) -> int:
     plan.mark()
     print(f"report: {index.resolve()}")
     return 0
+
+
+def _search_sections(campaign_dir: Path, records: list) -> list:
+    """The schedule search's section when the campaign ran in ``mode = "search"`` (its ``search`` folder)."""
+    from wamival.search.campaign import SEARCH_DIRNAME
+    from wamival.search.compare import compare, read_documents
+
+    directory = campaign_dir / SEARCH_DIRNAME
+    docs = read_documents(directory) if directory.is_dir() else []
+    if not docs:
+        return []
+    from wamival.report.search_section import search_section
+
+    return [search_section(compare(records, docs), method=str(docs[0].get("method", "")))]

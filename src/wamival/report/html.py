@@ -174,6 +174,7 @@ def write_report(
     method: str = "wilson",
     title: str = "wamival reliability report",
     overwrite: bool = True,
+    sections: Sequence[Callable[[Any], None]] = (),
 ) -> Path:
     """Write the report of a campaign's records into ``out_dir``; return the path of ``index.html``.
 
@@ -194,6 +195,9 @@ def write_report(
         The Test(s, k) whose attacked tracks the per-target figures show; empty shows all.
     confidence, method
         Of the binomial confidence intervals (when ``analysis`` is computed here).
+    sections : sequence of callable
+        Further sections, each ``section(page)`` adding its HTML, figures and CSV files to the page
+        after the runs (e.g. :func:`wamival.report.search_section.search_section`).
     """
     records = list(records)
     if analysis is None:
@@ -210,6 +214,8 @@ def write_report(
         _tracks(page, analysis, records, frames, tests)
         page.add(certified_section(records, page.csv))
         _runs(page, records)
+        for section in sections:
+            section(page)
         if config is not None:
             page.add(
                 "<h2>Campaign configuration</h2><pre>"

@@ -107,7 +107,13 @@ def register(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace, config: Config) -> int:
     from wamival.outputs import OutputPlan
-    from wamival.search.target import SearchSpec, check_spec, check_target, parse_strategies
+    from wamival.search.target import (
+        SearchSpec,
+        check_spec,
+        check_target,
+        parse_strategies,
+        resolve_neighbour,
+    )
 
     v = config.validate
     steps = v.steps if args.steps is None else args.steps
@@ -141,6 +147,8 @@ def run(args: argparse.Namespace, config: Config) -> int:
         )
     truths = {f: scene.frame(f).truth for f in range(args.start_frame, last + 1)}
     start_xy = check_target(truths, spec.target, args.start_frame)
+    attackable = range(args.start_frame + spec.first_step - 1, last + 1)
+    neighbour, path = resolve_neighbour(truths, spec, attackable)
     run_config = dataclasses.replace(
         config,
         validate=dataclasses.replace(
@@ -153,21 +161,22 @@ def run(args: argparse.Namespace, config: Config) -> int:
         ),
         track=dataclasses.replace(config.track, max_steps=steps),
     )
-    _search_into(args, run_config, scene, truths, spec, start_xy, out)
+    _search_into(args, run_config, scene, spec, start_xy, (neighbour, path), out)
     plan.mark()
     return 0
 
 
 def _search_into(
-    args: argparse.Namespace, config: Config, scene: Any, truths: dict, spec: Any, start_xy: Any, out: Path
+    args: argparse.Namespace, config: Config, scene: Any, spec: Any, start_xy: Any, hijack: tuple, out: Path
 ) -> None:
     from wamival.campaign.campaign import models_digest, replay_cache, scene_digests
     from wamival.detect.models import check_models_match, resolve_models
     from wamival.io import atomic_directory, write_json_atomic
     from wamival.search.plot import search_png
-    from wamival.search.target import neighbour_path, result_document, search_target
+    from wamival.search.target import result_document, search_target
     from wamival.validate.adversary import Adversary
 
+    neighbour, path = hijack
     t0 = time.perf_counter()
     models = resolve_models(args.models, config.cnn)
     check_models_match(models, config.cnn, context="search: ")
@@ -186,7 +195,7 @@ def _search_into(
             replace=args.cache is None,
         )
         t1 = time.perf_counter()
-        result, evaluator, neighbour = search_target(cache, spec, adversary=adversary, truths=truths)
+        result, evaluator = search_target(cache, spec, adversary=adversary, neighbour_xy=path)
         provenance = {
             "scene": str(Path(args.scene).resolve()),
             "models": args.models,
@@ -197,7 +206,6 @@ def _search_into(
         }
         document = result_document(result, evaluator, spec, neighbour=neighbour, provenance=provenance)
         write_json_atomic(tmp / SEARCH_FILE, document)
-        path = None if neighbour is None else neighbour_path(truths, neighbour, sorted(truths))
         (tmp / PLOT_FILE).write_bytes(
             search_png(
                 result,

@@ -39,6 +39,7 @@ __all__ = [
     "choose_neighbour",
     "neighbour_path",
     "parse_strategies",
+    "resolve_neighbour",
     "result_document",
     "search_target",
 ]
@@ -190,43 +191,49 @@ def make_strategies(
     return {n: make_strategy(n, neighbour_xy=neighbour_xy if n == "hijack" else None) for n in names}
 
 
+def resolve_neighbour(
+    truths: Mapping[int, GroundTruth], spec: SearchSpec, frames: Sequence[int]
+) -> tuple[int | None, dict[int, np.ndarray] | None]:
+    """The neighbour of ``hijack`` (``spec.neighbour``, or the nearest: :func:`choose_neighbour`) and its
+    path over ``frames``; (None, None) when ``spec`` has no hijack."""
+    if "hijack" not in spec.strategies:
+        return None, None
+    neighbour = (
+        spec.neighbour if spec.neighbour is not None else choose_neighbour(truths, spec.target, frames)
+    )
+    if neighbour is None:
+        raise ValueError(
+            f"hijack: no other moving vehicle is in the scene with target {spec.target} over frames "
+            f"{frames[0]}..{frames[-1]}; drop hijack from the strategies"
+        )
+    if neighbour == spec.target:
+        raise ValueError(f"--neighbour {neighbour} is the target itself; name another vehicle")
+    path = neighbour_path(truths, neighbour, frames)
+    if not path:
+        raise ValueError(
+            f"--neighbour {neighbour} is in none of frames {frames[0]}..{frames[-1]}; name a "
+            "vehicle near the target"
+        )
+    return neighbour, path
+
+
 def search_target(
     cache: ReplayCache,
     spec: SearchSpec,
     *,
     adversary: Adversary,
-    truths: Mapping[int, GroundTruth] | None = None,
+    neighbour_xy: Mapping[int, np.ndarray] | None = None,
     same_location_px: float | None = None,
     perturbations: PerturbationCache | None = None,
-) -> tuple[SearchResult, ScheduleEvaluator, int | None]:
-    """Run ``spec``'s search on ``cache``.
-
-    ``truths`` (frame -> ground truth) is needed for ``hijack`` (the neighbour's path). Returns the
-    result, the evaluator (its counters and clean track) and the neighbour (None without hijack).
-    """
+) -> tuple[SearchResult, ScheduleEvaluator]:
+    """Run ``spec``'s search on ``cache``; ``neighbour_xy`` (frame -> position, see
+    :func:`resolve_neighbour`) is the path ``hijack`` leads the track onto. Returns the result and the
+    evaluator (its counters and clean track)."""
     config = adversary.config
     same = config.validate.same_location_px if same_location_px is None else same_location_px
-    frames = [cache.frame_of_step(s) for s in range(spec.first_step, cache.steps + 1)]
-    neighbour, path = None, None
-    if "hijack" in spec.strategies:
-        if truths is None:
-            raise ValueError("hijack needs the scene's ground truth (the neighbour's path)")
-        neighbour = (
-            spec.neighbour if spec.neighbour is not None else choose_neighbour(truths, spec.target, frames)
-        )
-        if neighbour is None:
-            raise ValueError(
-                f"hijack: no other vehicle is in the scene with target {spec.target} over frames "
-                f"{frames[0]}..{frames[-1]}; drop hijack from --strategies"
-            )
-        if neighbour == spec.target:
-            raise ValueError(f"--neighbour {neighbour} is the target itself; name another vehicle")
-        path = neighbour_path(truths, neighbour, frames)
-        if not path:
-            raise ValueError(
-                f"--neighbour {neighbour} is in none of frames {frames[0]}..{frames[-1]}; name a "
-                "vehicle near the target"
-            )
+    if "hijack" in spec.strategies and not neighbour_xy:
+        raise ValueError("hijack needs the neighbour's path (resolve_neighbour)")
+    path = neighbour_xy
     evaluator = ScheduleEvaluator(
         cache,
         spec.target,
@@ -244,7 +251,7 @@ def search_target(
         threshold=spec.threshold,
         beam_width=spec.beam_width,
     )
-    return result, evaluator, neighbour
+    return result, evaluator
 
 
 def _schedule(node: Node | None) -> list[dict[str, Any]]:
