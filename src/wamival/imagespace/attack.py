@@ -140,10 +140,11 @@ def _road_mask(threat: ImageThreat, box: tuple[int, int, int, int], truth: Any) 
         cy = np.floor((truth.xy[:, 1] - y0) / c).astype(int)
         ok = (cx >= 0) & (cx < cells.shape[1]) & (cy >= 0) & (cy < cells.shape[0])
         cells[cy[ok], cx[ok]] = True
-    grown = cells.copy()
-    for dy in (-1, 0, 1):
-        for dx in (-1, 0, 1):
-            grown |= np.roll(np.roll(cells, dy, 0), dx, 1)
+    padded = np.pad(cells, 1)
+    grown = np.zeros_like(cells)
+    for dy in (0, 1, 2):
+        for dx in (0, 1, 2):
+            grown |= padded[dy:dy + cells.shape[0], dx:dx + cells.shape[1]]
     return np.kron(grown, np.ones((c, c), bool))[:h, :w]
 
 
