@@ -21,7 +21,8 @@ per-frame time is reported, not an extrapolation).
 
 ``--set track.KEY=VALUE`` (repeatable) sets the multi-target tracker's keys, e.g. ``--set
 track.multi_motion=imm``; where a key has no Stone Soup counterpart (the IMM, the joint assignment) the
-baseline is Stone Soup's nearest tracker, and the output says so.
+baseline is Stone Soup's nearest tracker, and the output says so. ``--without-stone-soup`` times only the
+wamival tracker (a second configuration in the same session, back to back).
 
 Run: ``.venv/bin/python bench/mtt_speed.py --case scene`` (about 3 minutes on a 2-core container) and
 ``.venv/bin/python bench/mtt_speed.py --case wpafb`` (about 2 minutes).
@@ -137,6 +138,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--ss-frames", type=int, default=10, help="frames Stone Soup runs (scene)")
     parser.add_argument("--ss-crop", type=float, default=1 / 64, help="area fraction Stone Soup runs (wpafb)")
     parser.add_argument(
+        "--without-stone-soup",
+        action="store_true",
+        help="time only the wamival tracker (e.g. a second configuration in the same session)",
+    )
+    parser.add_argument(
         "--set",
         dest="overrides",
         action="append",
@@ -191,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
     ours_small = np.array(
         [np.median(_time_ours(ss_frames, config)[0][args.warmup :]) for _ in range(args.repeat)]
     )
-    ss = _time_stone_soup(ss_frames, ss_config)
+    ss = None if args.without_stone_soup else _time_stone_soup(ss_frames, ss_config)
     if ss is not None:
         ss_times = ss[args.warmup :]
         n_small = np.mean([len(fd) for fd in ss_frames[args.warmup :]])
