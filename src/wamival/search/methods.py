@@ -173,7 +173,7 @@ def exhaustive_search(
                 if child is None:
                     continue
                 # two strategies perturbing the same windows of this frame make the same schedule
-                same = tuple((w.net, w.window, w.goal) for w in child.windows[len(node.windows) :])
+                same = tuple(w.attack for w in child.windows[len(node.windows) :])
                 if same in seen:
                     continue
                 seen.add(same)

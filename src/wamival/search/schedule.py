@@ -50,7 +50,8 @@ class ScheduledWindow:
 
     ``window`` is the candidate index for N_dr, the N_lp window index for N_lp (as in
     :class:`~wamival.validate.adversary.WindowAttack`); ``linf``, ``l2``, ``l0`` are the norms of the
-    quantised perturbation.
+    quantised perturbation; ``cells`` and ``new_cell`` the N_lp goal's heat-map cells (pushed below
+    delta_lp, and for ``peak-move`` the one pushed above it; -1 otherwise).
     """
 
     step: int
@@ -62,6 +63,13 @@ class ScheduledWindow:
     linf: float
     l2: float
     l0: float
+    cells: tuple[int, ...] = ()
+    new_cell: int = -1
+
+    @property
+    def attack(self) -> tuple[str, int, str, tuple[int, ...], int]:
+        """What identifies the perturbation (two schedules perturbing the same windows are the same)."""
+        return self.net, self.window, self.goal, self.cells, self.new_cell
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -74,6 +82,7 @@ class ScheduledWindow:
             "linf": self.linf,
             "l2": self.l2,
             "l0": self.l0,
+            "new_cell": self.new_cell,
         }
 
 
@@ -268,6 +277,8 @@ class ScheduleEvaluator:
                     n["linf"],
                     n["l2"],
                     n["l0"],
+                    tuple(attack.cells),
+                    attack.new_cell,
                 )
             )
         if not kept:
