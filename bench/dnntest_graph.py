@@ -1,19 +1,32 @@
 """Seconds per test of the DNN test generator on general graphs against the chain-only path on N_dr.
 
-The chain-only path is N_dr (an ``nn.Sequential`` chain, the package's trained weights); the general
-path is a residual CNN of N_dr's size (``tests/unit/dnntest/graph_nets.py::ResidualCNN``: two residual
-blocks, one with a projection, max-pool, adaptive average pool, 21x21 windows of 4 channels to 2 logits;
-trained here for 300 steps on the tests' synthetic blob task). Both get the same seed inputs (windows
-of that task), the same engine settings and the same iteration budget. For nc (per neuron) and ss (per
-feature map) with the gradient and LP engines it runs ``generate_tests`` ``--repeats`` times after a
-warm-up run and prints the median seconds per test (and per iteration) with the min-max spread, and the
-ratio residual / N_dr (the aim: at most 1.5). With ``--resnet18`` it also runs nc and ss with the
-gradient engine on a torchvision-style ResNet-18 (seeded weights, 3 x 32 x 32 inputs, one run each).
+The chain-only path is N_dr (an ``nn.Sequential`` chain, the package's trained weights). The general
+path runs on two residual networks, both trained here (``--train-steps``, 300 by default) on the tests'
+synthetic blob task:
+
+- ``residual N_dr``: N_dr's own layers (conv 32, conv 32, max-pool 2, conv 64, linear 128, linear 2,
+  batch norm after each but the last) with two skip connections: the second convolution adds the
+  first's activation, the third a 1x1 projection of the pooled maps (:class:`ResidualNdr`). Same neuron
+  layers, receptive fields and LP sizes as N_dr, so the ratio is the graph path's own cost;
+- ``residual CNN`` (``tests/unit/dnntest/graph_nets.py::ResidualCNN``): two BasicBlocks (one with a
+  projection), adaptive average pool; fewer parameters than N_dr but twice its multiply-adds, three
+  full-resolution neuron layers where N_dr has two, and larger receptive fields.
+
+``--chain-control`` adds N_dr's architecture trained on the same blob task (weights like the residual
+nets', network like N_dr). Every network gets the same seed inputs (windows of that task), the same
+engine settings and the same iteration budget; the LP engine runs under ``--max-solves`` LP solves per
+search with a generous clock limit, so that every repeat makes the same tests and the seconds compare.
+For nc (per neuron) and ss (per feature map) with each engine of ``--engines`` it runs
+``generate_tests`` ``--repeats`` times after a warm-up, the networks taking turns within each repeat,
+and prints the median seconds per test (and per iteration) with the min-max spread and the ratio to
+N_dr (the aim: at most 1.5). With ``--resnet18`` it also runs nc and ss with the gradient engine on a
+torchvision-style ResNet-18 (seeded weights, 3 x 32 x 32 inputs, one run each).
 
 It also times the wrapper alone: ``ModelWrapper.activations`` (the traced graph returning every layer)
 against the same values read with forward hooks on N_dr's modules (what the chain-only wrapper did).
 
-    .venv/bin/python bench/dnntest_graph.py [--iterations 10] [--inputs 20] [--repeats 5] [--resnet18]
+    .venv/bin/python bench/dnntest_graph.py [--iterations 8] [--inputs 20] [--repeats 5] [--resnet18]
+        [--engines lp] [--max-solves 12] [--weights DIR]   # DIR keeps the trained nets between runs
     .venv/bin/python bench/dnntest_graph.py --profile 6      # where an LP search spends its time
 """
 
@@ -30,6 +43,7 @@ import torch
 from wamival.dnntest.coverage import make_criterion
 from wamival.dnntest.driver import generate_tests
 from wamival.dnntest.engines import GradientEngine, LPEngine
+from wamival.dnntest.engines.base import torch_threads
 from wamival.dnntest.model import ModelWrapper
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -40,15 +54,58 @@ from _toy_task import blob_task, train_classifier  # noqa: E402  (the tests' syn
 from graph_nets import ResidualCNN, resnet18  # noqa: E402  (the tests' non-chain networks)
 
 
-def _engine(name: str, seed: int):
-    return GradientEngine(steps=50, seed=seed) if name == "gradient" else LPEngine(time_limit=1.0)
+class ResidualNdr(torch.nn.Module):
+    """N_dr's layers with two skip connections (see the module docstring); (B, 4, 21, 21) -> (B, 2)."""
+
+    def __init__(self, n_previous: int = 3) -> None:
+        super().__init__()
+        nn = torch.nn
+        self.conv1 = nn.Sequential(nn.Conv2d(n_previous + 1, 32, 3, padding=1), nn.BatchNorm2d(32), nn.ReLU())
+        self.conv2 = nn.Sequential(nn.Conv2d(32, 32, 3, padding=1), nn.BatchNorm2d(32))
+        self.pool = nn.MaxPool2d(2)
+        self.conv3 = nn.Sequential(nn.Conv2d(32, 64, 3, padding=1), nn.BatchNorm2d(64))
+        self.project = nn.Sequential(nn.Conv2d(32, 64, 1, bias=False), nn.BatchNorm2d(64))
+        self.head = nn.Sequential(nn.Flatten(), nn.Linear(64 * 10 * 10, 128), nn.BatchNorm1d(128), nn.ReLU(),
+                                  nn.Linear(128, 2))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = self.conv1(x)
+        h = self.pool(torch.relu(self.conv2(h) + h))
+        return self.head(torch.relu(self.conv3(h) + self.project(h)))
+
+
+def _engine(name: str, args: argparse.Namespace):
+    if name == "gradient":
+        return GradientEngine(steps=50, seed=args.seed)
+    return LPEngine(time_limit=args.time_limit, max_solves=args.max_solves)
+
+
+def _trained(name: str, make, args: argparse.Namespace) -> torch.nn.Module:
+    """A network trained on the blob task (or loaded from ``--weights`` where an earlier run kept it)."""
+    from safetensors.torch import load_file, save_file
+
+    torch.manual_seed(args.seed)
+    net = make()
+    path = Path(args.weights) / f"{name}_{args.train_steps}.safetensors" if args.weights else None
+    if path is not None and path.is_file():
+        net.load_state_dict(load_file(path))
+        return net.eval()
+    x, y = blob_task(800, seed=1)
+    t0 = time.perf_counter()
+    with torch_threads(1):  # on the shared machine a second thread slowed this down many times
+        net = train_classifier(net, x, y, steps=args.train_steps, seed=1)
+    print(f"{name} trained on the blob task in {time.perf_counter() - t0:.0f} s")
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        save_file({k: v.contiguous() for k, v in net.state_dict().items()}, str(path))
+    return net
 
 
 def _run(wrapper: ModelWrapper, inputs: np.ndarray, crit: str, gran: str, engine: str,
          args: argparse.Namespace) -> tuple[float, float, int]:
     """(seconds per test, seconds per iteration, tests) of one run."""
     criterion = make_criterion(crit, wrapper, granularity=gran, seed=args.seed)
-    suite = generate_tests(wrapper, inputs, criterion=criterion, engine=_engine(engine, args.seed),
+    suite = generate_tests(wrapper, inputs, criterion=criterion, engine=_engine(engine, args),
                            norm="linf", epsilon=args.epsilon, budget=args.iterations, seed=args.seed,
                            progress=False)
     n = len(suite.inputs)
@@ -103,11 +160,18 @@ def _profile(n: int, seed: int) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--iterations", type=int, default=10)
+    ap.add_argument("--iterations", type=int, default=8)
     ap.add_argument("--inputs", type=int, default=20)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--epsilon", type=float, default=0.1)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--engines", default="gradient,lp", help="comma-separated: gradient, lp")
+    ap.add_argument("--max-solves", type=int, default=12, help="LP solves per search (LP engine)")
+    ap.add_argument("--time-limit", type=float, default=30.0, help="LP engine seconds per search")
+    ap.add_argument("--train-steps", type=int, default=300)
+    ap.add_argument("--weights", metavar="DIR", help="keep (and reuse) the trained networks here")
+    ap.add_argument("--chain-control", action="store_true",
+                    help="also N_dr's architecture trained on the blob task")
     ap.add_argument("--resnet18", action="store_true", help="also run the gradient engine on ResNet-18")
     ap.add_argument("--profile", type=int, default=0, metavar="N",
                     help="only profile N LP nc searches on each network (seeded weights) and stop")
@@ -115,19 +179,22 @@ def main() -> None:
     if args.profile:
         _profile(args.profile, args.seed)
         return
+    from wamival.detect.cnn import DetectionRefinementNet
     from wamival.detect.models import load_default_models
 
     ndr = load_default_models().dr.eval()
-    x, y = blob_task(800, seed=1)
-    torch.manual_seed(args.seed)
-    t0 = time.perf_counter()
-    residual = train_classifier(ResidualCNN(), x, y, steps=300, seed=1)
-    print(f"residual CNN trained on the blob task in {time.perf_counter() - t0:.0f} s; torch threads "
-          f"{torch.get_num_threads()}; {args.inputs} seeds, {args.iterations} iterations, median of "
-          f"{args.repeats} runs after a warm-up (min-max)")
+    nets = {"N_dr (chain)": ModelWrapper(ndr, input_shape=(4, 21, 21))}
+    if args.chain_control:
+        nets["N_dr, blob-trained (chain)"] = ModelWrapper(
+            _trained("ndr_chain", DetectionRefinementNet, args), input_shape=(4, 21, 21))
+    nets["residual N_dr (graph)"] = ModelWrapper(_trained("residual_ndr", ResidualNdr, args),
+                                                 input_shape=(4, 21, 21))
+    nets["residual CNN (graph)"] = ModelWrapper(_trained("residual_cnn", ResidualCNN, args),
+                                                input_shape=(4, 21, 21))
+    print(f"torch threads {torch.get_num_threads()}; {args.inputs} seeds, {args.iterations} iterations, "
+          f"LP engine {args.max_solves} solves / search (clock limit {args.time_limit} s); median of "
+          f"{args.repeats} runs after a warm-up (min-max), the networks taking turns")
     inputs, _ = blob_task(args.inputs, seed=100 + args.seed)
-    nets = {"N_dr (chain)": ModelWrapper(ndr, input_shape=(4, 21, 21)),
-            "residual CNN (graph)": ModelWrapper(residual, input_shape=(4, 21, 21))}
     n_params = {k: sum(p.numel() for p in w.model.parameters()) for k, w in nets.items()}
     print("parameters: " + ", ".join(f"{k} {v:,}" for k, v in n_params.items()))
 
@@ -148,18 +215,24 @@ def main() -> None:
     print(f"N_dr activations of {args.inputs} windows: traced graph {traced.format(digits=4)}, forward hooks "
           f"{hooks.format(digits=4)}, traced / hooks {ratio(traced, hooks)}")
 
-    print(f"{'crit':12} {'engine':8} {'network':22} {'tests':>5} {'s / test':>30} {'s / iteration':>30}")
+    print(f"{'crit':12} {'engine':8} {'network':28} {'tests':>5} {'s / test':>30} {'s / iteration':>30}")
+    base = "N_dr (chain)"
     for crit, gran in (("nc", "neuron"), ("ss", "feature")):
-        for engine in ("gradient", "lp"):
-            per_test: dict[str, Timing] = {}
-            for name, wrapper in nets.items():
-                _run(wrapper, inputs, crit, gran, engine, args)  # warm-up
-                runs = [_run(wrapper, inputs, crit, gran, engine, args) for _ in range(args.repeats)]
-                per_test[name] = Timing(tuple(r[0] for r in runs))
-                print(f"{crit + ' ' + gran:12} {engine:8} {name:22} {runs[0][2]:5d} "
-                      f"{per_test[name].format():>30} {Timing(tuple(r[1] for r in runs)).format():>30}")
-            print(f"{'':21} residual / N_dr seconds per test: "
-                  f"{ratio(per_test['residual CNN (graph)'], per_test['N_dr (chain)'])}")
+        for engine in args.engines.split(","):
+            runs: dict[str, list[tuple[float, float, int]]] = {name: [] for name in nets}
+            for rep in range(args.repeats + 1):
+                for name, wrapper in nets.items():
+                    run = _run(wrapper, inputs, crit, gran, engine, args)
+                    if rep:  # the first round is the warm-up
+                        runs[name].append(run)
+            per_test = {name: Timing(tuple(r[0] for r in rs)) for name, rs in runs.items()}
+            for name, rs in runs.items():
+                tests = sorted({r[2] for r in rs})
+                print(f"{crit + ' ' + gran:12} {engine:8} {name:28} {'/'.join(map(str, tests)):>5} "
+                      f"{per_test[name].format():>30} {Timing(tuple(r[1] for r in rs)).format():>30}")
+            for name in nets:
+                if name != base:
+                    print(f"{'':21} {name} / N_dr seconds per test: {ratio(per_test[name], per_test[base])}")
 
     if args.resnet18:
         net = resnet18()
@@ -171,7 +244,7 @@ def main() -> None:
             t0 = time.perf_counter()
             criterion = make_criterion(crit, wrapper, granularity=gran, seed=args.seed)
             built = time.perf_counter() - t0
-            suite = generate_tests(wrapper, seeds, criterion=criterion, engine=_engine("gradient", args.seed),
+            suite = generate_tests(wrapper, seeds, criterion=criterion, engine=_engine("gradient", args),
                                    norm="linf", epsilon=args.epsilon, budget=args.iterations, seed=args.seed,
                                    progress=False)
             n = len(suite.inputs)

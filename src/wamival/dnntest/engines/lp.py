@@ -3,7 +3,8 @@
 At the concrete input the ReLU on/off pattern and the max-pool arg-maxes are fixed, which makes every
 neuron an affine function of the input. The engine minimises ``t`` over perturbations ``delta`` with
 ``|x + delta - x0| <= t <= epsilon`` element-wise, the input range, and the condition's bounds on unit
-values (``Criterion.requirements``), with SciPy's HiGHS (``scipy.optimize.linprog``) on sparse matrices.
+values (``Criterion.requirements``), with HiGHS (highspy) on sparse matrices, each linearisation's LP kept
+across its cutting-plane rounds and re-solved from its last basis.
 
 What keeps the LP small (DeepConcolic encodes every neuron of every layer up to the condition; its LPs
 on N_dr and how long they take are in BENCHMARKS.md, "DNN test generation"):
@@ -36,14 +37,16 @@ not confirm give no candidate and a reason.
 from __future__ import annotations
 
 import functools
+import os
+import sys
 import time
 from dataclasses import dataclass, field
 
+import highspy
 import numpy as np
 import scipy.sparse as sp
 import torch
 import torch.nn.functional as F
-from scipy.optimize import linprog
 
 from wamival.dnntest.coverage import Acts, Condition, Criterion, Requirement, unit_values
 from wamival.dnntest.engines.base import Engine, EngineResult, distance
@@ -118,6 +121,64 @@ def _unit_cotangents(
     return g
 
 
+#: the ``method`` / ``slp_method`` names (as scipy's linprog spells them) -> HiGHS's ``solver`` option
+_SOLVERS = {"highs": "choose", "highs-ds": "simplex", "highs-ipm": "ipm"}
+
+
+def _new_highs() -> highspy.Highs:
+    """A silent HiGHS instance. Its constructor writes a banner to the process's stdout (file descriptor
+    1) the first time; that is sent to /dev/null so it never mixes with a command's output."""
+    sys.stdout.flush()
+    saved, null = os.dup(1), os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 1)
+        h = highspy.Highs()
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(null)
+    h.setOptionValue("output_flag", False)
+    return h
+
+
+class _WarmLP:
+    """``min cost . z`` over ``lower <= z <= upper`` and rows ``A z <= b``, kept in one HiGHS model across
+    the cutting-plane rounds of a linearisation: rows added to a solved model are solved again from its
+    optimal basis (a dual-simplex warm start), where a fresh LP per round would start over (on the residual
+    CNN's longest exact-phase sequences, 321-641 columns and up to 2,074 rows, 2.2x and 4.2x faster than
+    scipy's linprog; BENCHMARKS.md, "DNN test generation on general graphs")."""
+
+    def __init__(self, cost: np.ndarray, bounds: np.ndarray, a: sp.csr_matrix, b: np.ndarray,
+                 solver: str) -> None:
+        self.h = _new_highs()
+        self.h.setOptionValue("solver", solver)
+        empty = np.zeros(0, np.int32)
+        self.h.addCols(len(cost), cost.astype(np.float64), bounds[:, 0].astype(np.float64),
+                       bounds[:, 1].astype(np.float64), 0, empty, empty, np.zeros(0))
+        self.n_rows = 0
+        self.add_rows(a, b)
+
+    def add_rows(self, a: sp.csr_matrix, b: np.ndarray) -> None:
+        a = sp.csr_matrix(a)
+        lower = np.full(a.shape[0], -highspy.kHighsInf)
+        self.h.addRows(a.shape[0], lower, np.asarray(b, np.float64), a.nnz, a.indptr.astype(np.int32),
+                       a.indices.astype(np.int32), a.data.astype(np.float64))
+        self.n_rows += a.shape[0]
+
+    def solve(self, time_limit: float) -> tuple[str, np.ndarray | None]:
+        """("optimal", z), ("infeasible" | "time limit" | HiGHS's status text, None)."""
+        self.h.setOptionValue("time_limit", float(time_limit))
+        self.h.run()
+        status = self.h.getModelStatus()
+        if status == highspy.HighsModelStatus.kOptimal:
+            return "optimal", np.asarray(self.h.getSolution().col_value, dtype=np.float64)
+        if status in (highspy.HighsModelStatus.kInfeasible, highspy.HighsModelStatus.kUnboundedOrInfeasible):
+            return "infeasible", None  # bounded variables: never unbounded
+        if status == highspy.HighsModelStatus.kTimeLimit:
+            return "time limit", None
+        return self.h.modelStatusToString(status), None
+
+
 @functools.lru_cache(maxsize=8)
 def _distance_rows(n: int) -> sp.csr_matrix:
     """The rows ``+-delta_i - t`` of ``|x' - x0| <= t`` over n free elements and t (built once per n)."""
@@ -177,7 +238,8 @@ class LPEngine(Engine):
     margin_growth : float
         Factor (>= 1) on the margin after each unconfirmed sequential-LP step.
     method, slp_method : str
-        ``linprog`` methods of the exact and the sequential-LP phase.
+        Solvers of the exact and the sequential-LP phase, named as ``scipy.optimize.linprog`` names them:
+        ``highs`` (HiGHS chooses), ``highs-ds`` (dual simplex) or ``highs-ipm`` (interior point).
     """
 
     name = "lp"
@@ -209,6 +271,9 @@ class LPEngine(Engine):
                 f"exact_share must be in [0, 1], slp_steps >= 0 and margin_growth >= 1, got {exact_share}, "
                 f"{slp_steps}, {margin_growth}"
             )
+        for key, value in (("method", method), ("slp_method", slp_method)):
+            if value not in _SOLVERS:
+                raise ValueError(f"{key} must be one of {', '.join(_SOLVERS)}, got {value!r}")
         self.time_limit = float(time_limit)
         self.max_solves = None if max_solves is None else int(max_solves)
         self.max_rounds = int(max_rounds)
@@ -220,7 +285,7 @@ class LPEngine(Engine):
         self.margin_growth = float(margin_growth)
         self.method = method
         self.slp_method = slp_method
-        #: seconds of each linprog call made so far (for benchmarks)
+        #: seconds of each LP solve made so far (for benchmarks)
         self.solve_times: list[float] = []
         #: number of constraint rows of each LP solved so far
         self.lp_rows: list[int] = []
@@ -414,38 +479,35 @@ class LPEngine(Engine):
         dist_b = np.concatenate([diff, -diff])
         cost = np.zeros(n + 1)
         cost[-1] = 1.0
+        lp = _WarmLP(cost, bounds, dist_a, dist_b, _SOLVERS[self.method if pattern else self.slp_method])
+        added_rows = 0
         for _ in range(self.max_rounds):
             left = deadline - time.perf_counter()
             if left <= 0:
                 return f"time limit of {self.time_limit} s reached before the LP was solved"
             if state.solves.spent(state.floor):
                 return f"LP-solve limit of {self.max_solves} per search reached"
-            a_fun = sp.csr_matrix(np.vstack(rows)) if rows else sp.csr_matrix((0, n))
-            a_ub = sp.vstack([dist_a, sp.hstack([a_fun, sp.csr_matrix((a_fun.shape[0], 1))])], format="csr")
-            b_ub = np.concatenate([dist_b, *rhs])
+            if len(rows) > added_rows:
+                a_new = sp.csr_matrix(np.vstack(rows[added_rows:]))
+                lp.add_rows(sp.hstack([a_new, sp.csr_matrix((a_new.shape[0], 1))], format="csr"),
+                            np.concatenate(rhs[added_rows:]))
+                added_rows = len(rows)
             t0 = time.perf_counter()
-            res = linprog(
-                cost,
-                A_ub=a_ub,
-                b_ub=b_ub,
-                bounds=bounds,
-                method=self.method if pattern else self.slp_method,
-                options={"time_limit": max(left, 1e-3)},
-            )
+            status, solution = lp.solve(max(left, 1e-3))
             self.solve_times.append(time.perf_counter() - t0)
             if state.solves.left is not None:
                 state.solves.left -= 1
-            self.lp_rows.append(int(a_ub.shape[0]))
-            if res.status == 2:
+            self.lp_rows.append(lp.n_rows)
+            if status == "infeasible":
                 return f"infeasible: no perturbation with L_inf <= {eps} meets the condition under the " + (
                     "seed's activation pattern" if pattern else "linearised network (sequential LP)"
                 )
-            if res.status == 1:
+            if status == "time limit":
                 return f"time limit of {self.time_limit} s reached in the LP solver"
-            if res.status != 0:
-                return f"LP solver failed: {res.message}"
+            if solution is None:
+                return f"LP solver failed: {status}"
             x_new = xl.clone()
-            x_new[free] = xl[free] + torch.from_numpy(res.x[:n]).float()
+            x_new[free] = xl[free] + torch.from_numpy(solution[:n]).float()
             x_new = x_new.clamp(lo, hi).reshape(x0.shape)
             added = self._add_violated(
                 graph, pat, x_new, upto, reqs, overridden, info, gran, add, add_bounds, pattern=pattern
