@@ -33,7 +33,8 @@ def make():
 def _campaign(tmp_path: Path, scene: Path, name: str, models_line: str) -> Path:
     toml = tmp_path / f"{name}.toml"
     toml.write_text(f'scene = "{scene}"\n{models_line}targets = 1\nstart_frame = 6\nsteps = 6\n'
-                    "starts = [2]\nlengths = [1, 2]\nthresholds = [5.0]\nattack_budgets = [0.3]\n", encoding="utf-8")
+                    "starts = [2]\nlengths = [1, 2]\nthresholds = [5.0]\nattack_budgets = [0.3]\n",
+                    encoding="utf-8")
     out = tmp_path / name
     assert main(["campaign", str(toml), "--out", str(out), "--workers", "1"]) == 0
     assert main(["report", str(out)]) == 0
