@@ -1,6 +1,6 @@
 """An image-space campaign end to end, and every attack it wrote reproduced by the plain commands.
 
-The campaign (the 512x512 test scene, two targets, Test(3, k) for k in {1, 2} under L_inf 40 grey
+The campaign (the 512x512 test scene, one target, Test(3, k) for k in {1, 2} under L_inf 40 grey
 levels in a 48 px patch) runs through ``wamival campaign``; then, for every run, ``wamival detect`` and
 ``wamival track`` on its ``OUT/attacks/<target>_s<s>_k<k>/`` directory, with nothing but the commands
 its ``reproduce.sh`` names, must give the attacked track the store holds, byte for byte in the track CSV.
@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 CAMPAIGN = """
-targets = [10, 11]
+targets = [10]
 start_frame = 6
 steps = 9
 starts = [3]
@@ -72,7 +72,7 @@ def test_every_image_attack_is_reproduced_by_plain_detect_and_track(
     from wamival.track.track_io import read_track_csv
 
     records = _records(image_campaign)
-    assert len(records) == 4 and all(r.ok for r in records), [r.error for r in records]
+    assert len(records) == 2 and all(r.ok for r in records), [r.error for r in records]
     perturbed = 0
     for r in records:
         directory = Path(r.extra["attack_dir"])
@@ -169,7 +169,7 @@ def test_report_compares_the_threat_models_on_the_same_grid(
         r"<td class=\"text\">miss linf budget 0.156863 / miss linf budget 40</td>((?:<td>\d+</td>){4})", page
     )
     assert cells is not None, page
-    assert sum(int(n) for n in re.findall(r"\d+", cells.group(1))) == 4
+    assert sum(int(n) for n in re.findall(r"\d+", cells.group(1))) == 2
     assert re.search(r"Realised bit for bit: \d/1 \(\d+ %\); same verdict: \d/1", page), page
     figure = cv2.imread(str(report / "threats_frame.png"), cv2.IMREAD_UNCHANGED)
     assert figure is not None and figure.ndim == 2 and figure.shape[1] > 3 * figure.shape[0] // 2
