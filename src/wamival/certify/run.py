@@ -14,7 +14,8 @@ A run both violated and certified would be a soundness bug: it raises. Under L_0
 (the attacker may set a few elements to anything), so every candidate may appear or vanish and every
 N_lp window may peak anywhere near its blobs; a run can still be certified when even that cannot push
 the track past E. Only the paper's single-target tracker is enumerated; with the multi-target tracker a
-run is violated or unknown.
+run is violated or unknown. A user pair with an operation the bounds do not cover (GELU, ...) is
+treated as under L_0: every window unbounded.
 
 The record also gets, for each window the attack targeted, its certified radius (``certified_levels``,
 in grey levels; -1 when the goal is not even met by the clean window) beside the attack found there
@@ -33,7 +34,7 @@ from wamival.certify.lift import LiftResult, PossibleDetection, clean_possibilit
 from wamival.certify.window import DRBound, LPBound, WindowCertifier, budget_levels
 from wamival.config import Config
 from wamival.types import FrameRecord
-from wamival.validate.records import RunRecord
+from wamival.validate.records import RunKey, RunRecord
 from wamival.validate.replay import ReplayCache
 
 __all__ = ["RunCertifier"]
@@ -153,11 +154,16 @@ class RunCertifier:
         return out
 
     # -- one run --------------------------------------------------------------------------------
+    def levels(self, key: RunKey) -> int | None:
+        """Grey levels the bounds cover for ``key``'s budget; None (windows unbounded) under L_0 or
+        when the networks cannot be bounded."""
+        return None if self.certifier.boundable() else budget_levels(key.norm, key.attack_budget)
+
     def lift(self, record: RunRecord, threshold: float) -> LiftResult:
         """The enumeration of every path of ``record``'s run (see :mod:`wamival.certify.lift`)."""
         key = record.key
         cache, config = self.cache, self.config
-        levels = budget_levels(key.norm, key.attack_budget)
+        levels = self.levels(key)
         attacked = {cache.frame_of_step(st) for st in range(key.s, key.s + key.k)}
         first = cache.frame_of_step(key.s)
         frames = list(range(first, cache.last_frame + 1))
@@ -192,6 +198,9 @@ class RunCertifier:
                                    f"{threshold:g} although every path was bounded by {result.bound:g}; "
                                    "the certification is unsound here, report it")
             verdicts.append("violated" if violated else "certified" if proved else "unknown")
+        why = self.certifier.boundable()
+        if why:
+            notes["unbounded_networks"] = why
         notes.update(bound=None if not np.isfinite(result.bound) else result.bound, paths=result.paths,
                      reason=result.reason, worst_path=list(result.worst),
                      windows=self._radii(record) if self.radii else [],
@@ -201,7 +210,7 @@ class RunCertifier:
 
     def _radii(self, record: RunRecord) -> list[dict[str, Any]]:
         """Certified radius of every window the run's attack targeted, beside the attack found."""
-        levels = budget_levels(record.key.norm, record.key.attack_budget)
+        levels = self.levels(record.key)
         out = []
         for info in record.extra.get("frames", []):
             for attack in info.get("attacks", []):

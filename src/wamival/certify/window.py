@@ -128,6 +128,7 @@ class WindowCertifier:
         self.models, self.config, self.method = models, config, method
         self.wrappers = {} if wrappers is None else wrappers
         self._nets: dict[str, BoundedNetwork] = {}
+        self._boundable: str | None = None
         self.dr_threshold = _logit(config.refine.dr_threshold)
         self.lp_threshold = _logit(config.refine.lp_threshold)
 
@@ -141,6 +142,18 @@ class WindowCertifier:
             # N_dr's dense layer (128) is refined by CROWN; N_lp's (256) would cost 512 backward rows
             self._nets[net] = BoundedNetwork(self.wrappers[net], refine_limit=128 if net == "dr" else 0)
         return self._nets[net]
+
+    def boundable(self) -> str:
+        """``""`` when both networks can be bounded, else why not (a user pair with an operation
+        outside the piecewise-linear set, e.g. GELU)."""
+        if self._boundable is None:
+            try:
+                for net in ("dr", "lp"):
+                    self.network(net)
+                self._boundable = ""
+            except ValueError as exc:
+                self._boundable = str(exc)
+        return self._boundable
 
     def dr(self, window: np.ndarray, levels: int, *, crown_reach: float = np.inf) -> DRBound:
         """Bounds on one N_dr window (N + 1, S, S) uint8 within ``levels`` grey levels.

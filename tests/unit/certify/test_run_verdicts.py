@@ -137,3 +137,22 @@ def test_each_threshold_gets_its_own_verdict(tiny_replay, certifier):
     full = certifier.lift(_placeholder(tiny_replay.cache, key), np.inf)
     record = _placeholder(tiny_replay.cache, key, thresholds=(full.bound / 2, 2 * full.bound))
     assert certifier.certify(record).verdicts == ("unknown", "certified")
+
+
+def test_a_user_pair_the_bounds_do_not_cover_is_certified_with_every_window_unbounded(tiny_replay):
+    from torch import nn
+
+    from wamival.detect.models import DetectorModels
+
+    t = tiny_replay
+    torch.manual_seed(0)
+    gelu_dr = nn.Sequential(nn.Conv2d(4, 2, 3), nn.GELU(), nn.Flatten(), nn.Linear(2 * 19 * 19, 2)).eval()
+    models = DetectorModels(gelu_dr, t.models.lp, {})
+    certifier = RunCertifier(t.cache, WindowCertifier(models, t.config), t.config)
+    key = RunKey(10, 3, 1, "miss", "linf", 0.1)
+    out = certifier.certify(_placeholder(t.cache, key, thresholds=(1e6,)))
+    assert "GELU" in out.extra["certify"]["unbounded_networks"]
+    assert out.verdicts == ("certified",)  # E = 1e6 px: no path of a 9-step track gets that far
+    unbounded = RunCertifier(t.cache, WindowCertifier(t.models, t.config), t.config)
+    same = unbounded.lift(_placeholder(t.cache, RunKey(10, 3, 1, "miss", "l0", 0.5)), np.inf)
+    assert out.extra["certify"]["bound"] == pytest.approx(same.bound)  # exactly the L_0 enumeration
