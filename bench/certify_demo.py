@@ -7,6 +7,10 @@ prints, per budget, the violated / certified / unknown fractions, the decided fr
 undecided runs stayed unknown (the first path over E, or the path limit), with the wall time per run.
 ``--targets N`` runs the first N of the demo's targets only.
 
+``--direct`` runs the same runs without the campaign machinery, on the demo's replay cache as it is
+(no store, no cache rebuild when the package's detector defaults moved since the demo was made), one
+process per ``--workers`` slice of the targets.
+
 ``--from-store STORE`` instead certifies the runs of an existing campaign store made on the same scene
 and cache (the demo's own ``out/demo/campaign/results.sqlite``, attacked at its budget): the attacks are
 the store's, the verdicts are computed here (without the per-window radii, ``--radii`` to add them).
@@ -72,6 +76,53 @@ def from_store(args: argparse.Namespace) -> None:
                [r for r in done if r.key.attack_budget == budget], time.perf_counter() - t0, ", 1 process")
 
 
+def _direct_runs(args_tuple: tuple) -> list:
+    demo, keys, radii = args_tuple
+    import torch
+
+    from wamival.campaign.campaign import campaign_run_config
+    from wamival.certify.run import RunCertifier
+    from wamival.certify.window import WindowCertifier
+    from wamival.detect.models import load_default_models
+    from wamival.validate.adversary import Adversary, make_strategy
+    from wamival.validate.replay import ReplayCache
+    from wamival.validate.test import run_test
+
+    torch.set_num_threads(1)
+    base = CampaignConfig.from_toml(demo / "campaign.toml")
+    config = campaign_run_config(Config(), base)
+    models = load_default_models()
+    cache = ReplayCache.load(demo / "campaign" / "cache", config=config)
+    certifier = RunCertifier(cache, WindowCertifier(models, config), config, radii=radii)
+    wrappers: dict = {}
+    out = []
+    v = config.validate
+    for key in keys:
+        adversary = Adversary(models, config, key.norm, key.attack_budget, wrappers=wrappers)
+        record = run_test(cache, key.target, key.s, key.k, strategy=make_strategy(key.strategy),
+                          adversary=adversary, thresholds=tuple(base.thresholds), distance=v.distance,
+                          same_location_px=v.same_location_px)
+        out.append(certifier.certify(record))
+    return out
+
+
+def direct(args: argparse.Namespace) -> None:
+    from concurrent.futures import ProcessPoolExecutor
+
+    base = CampaignConfig.from_toml(args.demo / "campaign.toml")
+    with load_store(args.demo / "campaign" / "results.sqlite") as store:
+        targets = sorted({r.key.target for r in store.records()})[: args.targets or None]
+    for budget in args.budgets:
+        keys = [dataclasses.replace(k, attack_budget=budget) for k in base.run_keys(targets)]
+        slices = [keys[i::args.workers] for i in range(args.workers)]
+        t0 = time.perf_counter()
+        with ProcessPoolExecutor(len(slices)) as pool:
+            jobs = [(args.demo, part, args.radii) for part in slices]
+            done = [r for part in pool.map(_direct_runs, jobs) for r in part]
+        _print(f"epsilon {budget:g} (direct, {len(base.strategies)} strategy)", done,
+               time.perf_counter() - t0, f", {len(slices)} processes")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--demo", type=Path, default=Path("out/demo"), help="the demo's output directory")
@@ -81,7 +132,11 @@ def main() -> None:
     parser.add_argument("--targets", type=int, default=0, help="the first N targets only (0: all)")
     parser.add_argument("--from-store", type=Path, default=None, help="certify this store's runs")
     parser.add_argument("--radii", action="store_true", help="with --from-store: the window radii too")
+    parser.add_argument("--direct", action="store_true", help="run the runs without the campaign")
     args = parser.parse_args()
+    if args.direct:
+        direct(args)
+        return
     if args.from_store is not None:
         from_store(args)
         return

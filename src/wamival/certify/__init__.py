@@ -2,7 +2,12 @@
 
 :mod:`wamival.certify.bounds` bounds any piecewise-linear network's outputs over an input box
 (interval bound propagation and CROWN-style linear relaxations; auto_LiRPA, the field's library, does
-not install against torch 2.13, see BENCHMARKS.md).
+not install against torch 2.13, see BENCHMARKS.md). :mod:`wamival.certify.window` proves the three
+window properties over every uint8 window the attacker can write (N_dr keeps "vehicle", a rejected
+candidate stays rejected, an N_lp peak stays above delta_lp in its 3x3 neighbourhood) and a window's
+certified radius. :mod:`wamival.certify.lift` enumerates every tracker path the attacker can cause on
+the attacked frames, and :mod:`wamival.certify.run` turns that into a run's verdict per threshold:
+``violated`` (an attack found), ``certified`` or ``unknown`` (``certify = true`` in a campaign).
 
 >>> import numpy as np, torch
 >>> from wamival.certify.bounds import BoundedNetwork, input_box
