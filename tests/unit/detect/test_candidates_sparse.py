@@ -1,0 +1,53 @@
+"""Labelling only the occupied rows and columns gives exactly OpenCV's labelling of the full mask."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from wamival.detect.candidates import connected_components
+
+
+def _full(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    n, _, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=8, ltype=cv2.CV_32S)
+    return stats[1:n], centroids[1:n]
+
+
+def _sparse_mask(rng: np.random.Generator, h: int, w: int, blobs: int) -> np.ndarray:
+    mask = np.zeros((h, w), np.uint8)
+    for _ in range(blobs):
+        bh, bw = rng.integers(1, 9, 2)
+        y, x = rng.integers(0, h - bh + 1), rng.integers(0, w - bw + 1)
+        mask[y:y + bh, x:x + bw] = rng.random((bh, bw)) < 0.7  # ragged blobs, some split, some diagonal
+    return mask
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_sparse_masks_give_the_same_blobs_order_and_statistics(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    h, w = int(rng.integers(200, 700)), int(rng.integers(200, 700))
+    mask = _sparse_mask(rng, h, w, int(rng.integers(1, 60)))
+    want_stats, want_centroids = _full(mask)
+    stats, centroids = connected_components(mask)
+    np.testing.assert_array_equal(stats, want_stats)
+    np.testing.assert_array_equal(centroids, want_centroids)
+
+
+def test_blobs_on_the_frame_edges_and_one_line_apart() -> None:
+    mask = np.zeros((300, 400), np.uint8)
+    mask[0, 0] = mask[299, 399] = mask[0, 399] = mask[299, 0] = 1
+    mask[100:103, 50:53] = 1
+    mask[104:106, 50:53] = 1  # one empty row between: two blobs
+    mask[106, 53] = 1  # diagonal neighbour of the second: the same blob
+    mask[200, 200:204] = mask[201, 204] = 1  # diagonal across a column step
+    for got, want in zip(connected_components(mask), _full(mask), strict=True):
+        np.testing.assert_array_equal(got, want)
+    assert len(connected_components(mask)[0]) == 7
+
+
+@pytest.mark.parametrize("fill", [0.0, 0.5])
+def test_empty_and_dense_masks(fill: float) -> None:
+    mask = (np.random.default_rng(3).random((120, 130)) < fill).astype(np.uint8)
+    for got, want in zip(connected_components(mask), _full(mask), strict=True):
+        np.testing.assert_array_equal(got, want)
