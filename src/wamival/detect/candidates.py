@@ -41,7 +41,7 @@ def difference_mask(image: np.ndarray, background: np.ndarray, valid: np.ndarray
     diff = cv2.absdiff(image, background)
     _, mask = cv2.threshold(diff, config.threshold, 1, cv2.THRESH_BINARY)
     if valid is not None:
-        mask[~valid] = 0
+        mask = cv2.bitwise_and(mask, valid.view(np.uint8))  # one pass; boolean indexing took ~1 s per 120 Mpx
     if config.opening > 1:
         mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((config.opening, config.opening), np.uint8))
     if config.closing > 1:
