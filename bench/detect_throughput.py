@@ -289,32 +289,106 @@ def backend_table(precisions: list[str], repeat: int = 7) -> None:
 
 
 def batch_sweep(precision: str, repeat: int = 5) -> None:
-    """The package's networks over a fixed set of windows in batches of several sizes (cnn.batch_size)."""
+    """The package's networks over fixed windows in batches of several sizes (``cnn.batch_size``,
+    ``cnn.lp_batch_size``), each as GFLOP/s and as a fraction of a GEMM timed in the same rounds."""
     import torch
 
+    from wamival.detect.cnn import DetectionRefinementNet, LocationPredictionNet
     from wamival.detect.inference import InferenceNets
     from wamival.detect.models import load_default_models
 
     models = load_default_models()
     nets = InferenceNets(models, precision=precision, device="cpu")
     rng = np.random.default_rng(0)
-    print(f"batch size, {precision} (median [min-max] ms for all windows, {repeat} repeats, interleaved)")
-    plan = (("dr", 2048, (64, 128, 256, 512, 1024, 2048)), ("lp", 256, (16, 32, 64, 128, 256)))
+    dtype = torch.bfloat16 if precision == "bf16" else torch.float32
+    ga, gb = (torch.rand(2048, 2048, generator=torch.Generator().manual_seed(s)).to(dtype) for s in (0, 1))
+    print(f"batch size, {precision} (median [min-max] ms for all windows, {repeat} rounds; each round times "
+          "every size and a 2048^3 GEMM in the same precision)")
+    plan = (("dr", 2048, (64, 128, 256, 512, 1024, 2048)), ("lp", 256, (8, 16, 32, 64, 128, 256)))
     for net, total, sizes in plan:
+        layers = (DetectionRefinementNet() if net == "dr" else LocationPredictionNet()).layers
         size = getattr(models, net).window
+        flop = network_flops(layers, (models.n_previous + 1, size, size)) * total
         x8 = rng.integers(0, 256, (total, models.n_previous + 1, size, size), dtype=np.uint8)
         run = nets.dr_prob if net == "dr" else nets.lp_heatmaps
-        times: dict[int, list[float]] = {b: [] for b in sizes}
+        times: dict[object, list[float]] = {b: [] for b in (*sizes, "gemm")}
         with torch.inference_mode():
+            ga @ gb
             for b in sizes:
                 run(x8, batch_size=b)
             for _ in range(repeat):
-                for b in sizes:
+                for b in (*sizes, "gemm"):
                     t0 = time.perf_counter()
-                    run(x8, batch_size=b)
-                    times[b].append(1e3 * (time.perf_counter() - t0))
+                    if b == "gemm":
+                        ga @ gb
+                    else:
+                        run(x8, batch_size=b)
+                    times[b].append(time.perf_counter() - t0)
+        gemm = 2.0 * 2048**3 / float(np.median(times["gemm"])) / 1e9
+        print(f"  GEMM {precision} in these rounds: {gemm:.0f} GFLOP/s")
         for b in sizes:
-            print(f"  N_{net} {total} windows in batches of {b:4d}: {spread(times[b])} ms")
+            rate = flop / float(np.median(times[b])) / 1e9
+            ms = spread([1e3 * t for t in times[b]])
+            print(f"  N_{net} {total} windows in batches of {b:4d}: {ms} ms, {rate:.0f} GFLOP/s = "
+                  f"{100 * rate / gemm:.0f} % of the GEMM")
+
+
+def candidates_bench(width: int, height: int, repeat: int = 5) -> None:
+    """The candidates stage on one ``panning_frames`` frame: the package against the full-frame baseline.
+
+    Baseline: the valid region applied by boolean indexing and the whole mask labelled (what
+    ``find_candidates`` did before); the package labels only the occupied rows and columns. The two
+    alternate, and must give the same blobs.
+    """
+    import cv2
+
+    from wamival.config import Config
+    from wamival.detect.candidates import connected_components, difference_mask
+    from wamival.detect.pipeline import FrontEnd
+
+    config = Config()
+    frames = panning_frames(width, height, config.background.n_frames + 1)
+    image = frames[-1]
+    front = FrontEnd(config)
+    for f in frames[:-1]:
+        front.step(f)
+    captured = {}
+    update = front.background.update
+
+    def capture(img, hom):
+        captured["r"] = update(img, hom)
+        return captured["r"]
+
+    front.background.update = capture
+    front.step(image)
+    r, cand = captured["r"], config.candidates
+
+    def baseline():
+        _, mask = cv2.threshold(cv2.absdiff(image, r.background), cand.threshold, 1, cv2.THRESH_BINARY)
+        mask[~r.valid] = 0
+        if cand.opening > 1:
+            mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((cand.opening, cand.opening), np.uint8))
+        if cand.closing > 1:
+            mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((cand.closing, cand.closing), np.uint8))
+        n, _, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=8, ltype=cv2.CV_32S)
+        return stats[1:n], centroids[1:n]
+
+    def package():
+        return connected_components(difference_mask(image, r.background, r.valid, config=cand))
+
+    want, got = baseline(), package()
+    if not all(np.array_equal(a, b) for a, b in zip(want, got, strict=True)):
+        raise SystemExit("candidates bench: the package's blobs differ from the baseline's")
+    times: dict[str, list[float]] = {"full-frame labelling (before)": [], "occupied lines (package)": []}
+    for _ in range(repeat):
+        for label, f in zip(times, (baseline, package), strict=True):
+            t0 = time.perf_counter()
+            f()
+            times[label].append(time.perf_counter() - t0)
+    print(f"candidates stage on a {width}x{height} panning frame ({len(got[0])} blobs), {repeat} interleaved "
+          f"repeats, load average {os.getloadavg()[0]:.1f}:")
+    for label, v in times.items():
+        print(f"  {label}: {spread(v)} s")
 
 
 def _preset_frames(name: str, n: int, seed: int, make_scene) -> list[np.ndarray]:
@@ -326,15 +400,17 @@ def _preset_frames(name: str, n: int, seed: int, make_scene) -> list[np.ndarray]
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--presets", default="default,wpafb", help="comma-separated scene presets, or "
-                    "panWIDTHxHEIGHT (e.g. pan12000x10000: panning_frames, a WPAFB-size frame without the "
-                    "scene renderer)")
+    ap.add_argument("--presets", default="default,wpafb",
+                    help="comma-separated scene presets ('' for none), or panWIDTHxHEIGHT (e.g. "
+                         "pan12000x10000: panning_frames, a WPAFB-size frame without the scene renderer)")
     ap.add_argument("--timed", type=int, default=5, help="timed frames after the warm-up (the repeats)")
     ap.add_argument("--precisions", default="fp32,bf16")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--backends", action="store_true", help="also time the CNN backends (eager, "
                     "TorchScript, torch.compile) on a fixed batch")
+    ap.add_argument("--candidates-frame", metavar="WxH", help="also time the candidates stage on one "
+                    "panning frame of this size against full-frame labelling")
     ap.add_argument("--batch-sweep", action="store_true", help="also time the package's networks at "
                     "several batch sizes (cnn.batch_size)")
     ap.add_argument("--reference-max-mpx", type=float, default=25.0,
@@ -370,8 +446,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.batch_sweep:
         for precision in precisions:
             batch_sweep(precision)
+    if args.candidates_frame:
+        candidates_bench(*(int(v) for v in args.candidates_frame.lower().split("x")))
     summary = []
-    for name in args.presets.split(","):
+    for name in filter(None, args.presets.split(",")):
         frames = _preset_frames(name, warm + args.timed, args.seed, make_scene)
         mpx = frames[0].size / 1e6
         crop = _central_crop(frames[0].shape, args.reference_max_mpx)
@@ -414,6 +492,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  median of 5 frames: uint8 network {spread([1e3 * t for t in ours_med])} ms, np.median "
               f"of the float stack {1e3 * np_med:.0f} ms ({np_med / float(np.median(ours_med)):.0f}x)")
         del frames
+    if not summary:  # --presets "": only the optional measurements above
+        return 0
     print()
     for name, precision, rate, ratio in summary:
         print(f"{name} {precision} full pipeline: {rate:.2f} Mpx/s = {ratio:.1f} x the reference baseline")
