@@ -19,12 +19,12 @@ generator and the adversary (which need gradients and batch-norm layers).
   autocast.
 - ``device="cuda"`` moves the networks to the GPU; windows go there as uint8 and are scaled there.
 
-The choice is by measurement (``bench/detect_throughput.py --backends``, BENCHMARKS.md "CNN
-inference"): the oneDNN chain against eager autocast, TorchScript freezing and ``torch.compile``
-(inductor with weight freezing). ``torch.compile`` reached the oneDNN chain's speed (it emits the same
-fused oneDNN calls) but not more, compiles for 13-60 s per network and batch size (the number of
-candidates changes every frame; BENCHMARKS.md has the compile times), needs a C++ compiler at run
-time, and every worker process would pay that again, so it was not kept.
+The choice is by measurement (``bench/detect_throughput.py --backends``, BENCHMARKS.md "Detector:
+throughput, session 3"): the oneDNN chain against eager autocast, TorchScript freezing and
+``torch.compile`` (inductor with weight freezing, which emits the same fused oneDNN calls). It was
+equal on N_dr and at most 1.3x faster on N_lp (overlapping spreads), compiles for 7-67 s per network
+and batch shape (the number of candidates changes every frame), needs a C++ compiler at run time,
+and every worker process would pay that again, so it was not kept.
 
 >>> import numpy as np
 >>> from wamival.detect.cnn import DetectionRefinementNet, LocationPredictionNet
