@@ -174,6 +174,7 @@ def test_settings_default_to_the_configuration_and_are_checked(tiny_replay) -> N
         "l0", 0.5, 3, 2.0, 0.25, 9)
     assert mine.engine_name == "l0"
     assert Adversary(models, config, "l0", 1.0).attack_budget == 1.0
+    assert Adversary(models, config, "linf", 1.5).attack_budget == 1.5  # the fraction bound is L_0's only
     with pytest.raises(ValueError, match="^attack budget must be > 0, got 0.0$"):
         Adversary(models, config, "linf", 0.0)
     with pytest.raises(ValueError, match="under l0 the attack budget is the fraction"):
@@ -256,3 +257,71 @@ def test_perturbation_norms_by_hand() -> None:
     assert n["linf"] == pytest.approx(1.0)
     assert n["l2"] == pytest.approx(np.hypot(0.2, 1.0))
     assert n["l0"] == pytest.approx(2 / 8)
+
+
+class _FixedEngine:
+    """An engine stand-in that proposes one fixed candidate and records the budget it was given."""
+
+    name = "fixed"
+
+    def __init__(self, candidate: np.ndarray) -> None:
+        self.candidate = candidate
+        self.budgets: list[float] = []
+
+    def search(self, wrapper, criterion, cond, seed, *, norm, epsilon):
+        from wamival.dnntest.engines.base import EngineResult
+
+        self.budgets.append(epsilon)
+        return EngineResult(self.candidate.astype(np.float32), 0.0, "ok")
+
+
+def _vehicle_window(tiny_replay):
+    record, _, det = next(_steps(tiny_replay, "direct"))
+    return record.dr_windows[det.candidate], WindowAttack("dr", det.candidate, "not-vehicle")
+
+
+def test_l0_budget_handed_to_the_engine_is_the_floor_of_the_fraction(tiny_replay) -> None:
+    """Under L_0 the engine gets max(1, floor(fraction x elements)) elements; a fraction whose product
+    is an exact integer (0.5 of 1,764 = 882) gives that integer, a tiny one gives 1."""
+    clean, attack = _vehicle_window(tiny_replay)
+    for fraction, want in ((0.5, 882.0), (0.25, 441.0), (1e-6, 1.0), (0.3, float(np.floor(0.3 * 1764)))):
+        adv = Adversary(tiny_replay.models, tiny_replay.config, "l0", fraction)
+        adv._engine = engine = _FixedEngine(clean.astype(np.float32) / 255.0)
+        adv.perturb(attack, clean)
+        assert engine.budgets[0] == want, fraction
+
+
+def test_the_engine_candidate_is_rounded_to_grey_levels_under_each_norm(tiny_replay) -> None:
+    """A candidate 0.7 of a grey level above the clean window everywhere rounds up one level under L_0
+    and L_inf, and under L_2 too while the rounded window stays within the ball; past it, L_2 rounds
+    towards the clean value (truncates) instead. The goal is judged on that uint8 window."""
+    clean, attack = _vehicle_window(tiny_replay)
+    up = np.clip(clean.astype(np.float64) + 0.7, 0, 255) / 255.0
+    rounded = np.clip(np.rint(clean.astype(np.float64) + 0.7), 0, 255).astype(np.uint8)
+    for norm, budget, want in (("l0", 1.0, rounded), ("linf", 0.1, rounded), ("l2", 2.0, rounded),
+                               ("l2", 0.01, clean)):
+        adv = Adversary(tiny_replay.models, tiny_replay.config, norm, budget)
+        adv._engine = _FixedEngine(up)
+        got = adv._quantise(clean, up.astype(np.float32))
+        np.testing.assert_array_equal(got, want, err_msg=f"{norm} {budget}")
+    assert np.linalg.norm((rounded.astype(float) - clean) / 255.0) > 0.01  # the ball of the last case
+
+
+def test_coverage_of_perturbed_windows_pairs_each_with_its_clean_window(tiny_replay) -> None:
+    from wamival.dnntest.coverage import make_criterion
+
+    record, _, _ = next(_steps(tiny_replay, "direct"))
+    clean = record.dr_windows[:3]
+    rng = np.random.default_rng(4)
+    perturbed = np.clip(clean.astype(np.int64) + rng.integers(-25, 26, clean.shape), 0, 255).astype(np.uint8)
+    for criterion in ("ss", "nc"):
+        adv = Adversary(tiny_replay.models, tiny_replay.config, criterion=criterion, seed=5)
+        covered, total = adv.coverage("dr", clean, perturbed)
+        wrapper = adv.wrapper("dr")
+        crit = make_criterion(criterion, wrapper, seed=5)
+        acts = wrapper.activations(torch.from_numpy(perturbed.astype(np.float32) / 255.0))
+        ref = wrapper.activations(torch.from_numpy(clean.astype(np.float32) / 255.0))
+        want = crit.covered_by(acts, ref) if crit.pairwise else crit.covered_by(acts)
+        assert covered == want and total == len(crit.conditions()), criterion
+        assert adv.coverage_criterion("dr").name == criterion
+    assert want, "nothing covered: the check would be vacuous"
