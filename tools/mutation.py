@@ -154,7 +154,11 @@ REUSES_TINY_REPLAY = {"adversary", "lp", "engines", "coverage", "distance"}
 
 
 def _env(work: Path | None = None) -> dict[str, str]:
-    env = {**os.environ, "WAMIVAL_PROGRESS": "0", "PYTHONPATH": ""}
+    # one thread: mutmut forks each mutant's session from a process that has run torch, and a forked
+    # child waiting on the parent's OpenMP pool hangs without using CPU, so mutmut's CPU-time limit
+    # never ends it
+    env = {**os.environ, "WAMIVAL_PROGRESS": "0", "PYTHONPATH": "", "OMP_NUM_THREADS": "1",
+           "MKL_NUM_THREADS": "1"}
     env.pop("WAMIVAL_TINY_REPLAY_DIR", None)
     if work is not None and work.name in REUSES_TINY_REPLAY:
         env["WAMIVAL_TINY_REPLAY_DIR"] = str(work / ".tiny_replay")
