@@ -11,7 +11,8 @@ different norms with different guarantees). The LP engine runs with a determinis
 (``--lp-solves`` LP solves per search, with a generous clock limit only as a safety net), so its coverage
 does not depend on the machine's load: every repeat must give the same tests, which the script checks.
 The comparison with DeepConcolic, same windows, same criterion, each tool's LP and gradient engines, is
-``bench/dnntest_vs_deepconcolic.py``'s job (it needs TensorFlow in its own virtual environment).
+``bench/dnntest_vs_deepconcolic.py``'s job (it needs TensorFlow in its own virtual environment); its
+measured figures are in BENCHMARKS.md, "DNN test generation beside DeepConcolic".
 
 Weights: ``--weights FILE.safetensors`` (an N_dr state dict), else the package's trained N_dr
 (``wamival.detect.models.load_default_models``) when present, else an N_dr trained here for a few
