@@ -101,6 +101,25 @@ EQUIVALENT: tuple[tuple[str, str], ...] = (
     (r"np\.clip\(-?offset, 0, (None|256)\)", "|offset| <= 255 grey levels already"),
     (r"if n in \(5, 5\):|part\[\(n - 2\) // 2\]",
      "n = 4 falls through to np.partition, and (n - 2) // 2 = (n - 1) // 2 for the even n of that line"),
+    (r"reshape\(.*, -2\)", "NumPy takes any negative size as the unknown one"),
+    (r'"ratio": c / t if', "a layer appears in the per-layer record only with its conditions: t >= 1"),
+    (r'cond\.cond_layer or "XXXX"', "every MC/DC condition names its condition layer"),
+    (r"return \[grow\] if \(isinstance\(shrink, str\)\) and False",
+     "the shrinking branch fails only where the growing one did (a decision of exactly 0), handled first"),
+    (r'argsort\(-v, axis=1, kind=(None|"STABLE")\)|argsort\(-v, axis=1, \)|argsort\(-v, kind="stable"\)',
+     "NumPy reads the sort kind case-blind, its default axis of a 2-D array is 1, and its default sort is "
+     "stable on rows this short"),
+    (r"for u, i in zip\(\*np\.nonzero\(hits\), \):", "zip of the two index arrays of one nonzero"),
+    (r"inside = \(v >= lo\) \| \(v <= hi\)",
+     "a value outside [low, high] falls in a section index < 0 or >= k, which matches no section anyway"),
+    (r"np\.where\(width >= 0, np\.floor|np\.floor\(\(v - lo\) / width\), (None|1\.0)\)",
+     "the only value inside a zero-width range is its top, which the v == high rule puts in section k - 1"),
+    (r"batch_size: int = 257", "the profile is the min / max over every batch, whatever their size"),
+    (r'return \{"misclassify"\} if self\.satisfied\(None,',
+     "misclassification's satisfied reads no condition"),
+    (r"make_criterion\(self\.criterion, self\.wrapper\(net\), seed=None\)",
+     "the seed only samples per-neuron MC/DC pairs; the adversary's criteria are per feature map "
+     "(all pairs)"),
 )
 
 

@@ -199,18 +199,25 @@ def test_n_dr_goals_are_the_two_class_threshold_and_their_bounds_imply_it(tiny_r
     rng = np.random.default_rng(0)
     out = torch.from_numpy(logits[None] + rng.normal(0, 4, (4000, 2)))
     acts = {wrapper.layers[-1].name: out}
-    margin = 0.5
-    for goal_name, want in (("not-vehicle", lambda d: d <= c - margin),
-                            ("vehicle", lambda d: d >= c + margin)):
-        goal = adv.goal(WindowAttack("dr", det.candidate, goal_name), clean, margin)
-        (cond,) = goal.conditions()
-        d = (out[:, 1] - out[:, 0]).numpy()
-        assert goal.satisfied(cond, acts).tolist() == want(d).tolist()
-        (req,) = goal.requirements(cond)
-        v = out.numpy()[:, req.units]
-        inside = np.all((v > req.low) & (v <= req.high), axis=1)
-        assert inside.any() and want(d[inside]).all(), goal_name
-        assert goal.covered_by(acts) == {"goal"}
+    for margin in (0.5, 0.05):
+        for goal_name, want in (("not-vehicle", lambda d, m=margin: d <= c - m),
+                                ("vehicle", lambda d, m=margin: d >= c + m)):
+            goal = adv.goal(WindowAttack("dr", det.candidate, goal_name), clean, margin)
+            (cond,) = goal.conditions()
+            d = (out[:, 1] - out[:, 0]).numpy()
+            assert goal.satisfied(cond, acts).tolist() == want(d).tolist()
+            (req,) = goal.requirements(cond)
+            v = out.numpy()[:, req.units]
+            inside = np.all((v > req.low) & (v <= req.high), axis=1)
+            assert inside.any() and want(d[inside]).all(), (goal_name, margin)
+            assert goal.covered_by(acts) == {"goal"}
+            # the box is split evenly about the logits' midpoint; its corner lies a margin inside the goal
+            assert req.units.tolist() == [1, 0]
+            mid = (logits[0] + logits[1]) / 2
+            corner = req.high[0] - req.low[1] if goal_name == "not-vehicle" else req.low[0] - req.high[1]
+            assert corner == pytest.approx(c - 2 * margin if goal_name == "not-vehicle" else c + 2 * margin)
+            finite = [b for b in (*req.low, *req.high) if np.isfinite(b)]
+            assert sum(finite) / 2 == pytest.approx(mid)
 
 
 def test_n_lp_goals_bound_the_named_cells(tiny_replay) -> None:
@@ -247,6 +254,15 @@ def test_output_goal_bounds_are_open_below_and_closed_above(tiny_replay) -> None
     assert ge.satisfied(ge.conditions()[0], acts).tolist() == [False, True, True, False]
     nothing = {wrapper.layers[-1].name: out[:1]}
     assert goal.covered_by(nothing) == set()
+    # the exact two-class goal is closed on both senses: a difference of exactly c meets "le" and "ge"
+    on = {wrapper.layers[-1].name: torch.tensor([[0.25, 1.25], [0.25, 1.5]], dtype=torch.float64)}
+    le = OutputGoal(wrapper, np.array([0]), np.array([0.0]), np.array([1.0]), (1, 0, 1.0, "le"))
+    assert le.satisfied(le.conditions()[0], on).tolist() == [True, False]
+    assert ge.satisfied(ge.conditions()[0], on).tolist() == [True, True]
+    # its one condition is on the output layer, with no single unit (-1), as the coverage record shows
+    (cond,) = goal.conditions()
+    assert (cond.id, cond.layer, cond.unit) == ("goal", wrapper.layers[-1].name, -1)
+    assert goal.coverage({"goal"}).per_layer == {wrapper.layers[-1].name: (1, 1)}
 
 
 def test_perturbation_norms_by_hand() -> None:
