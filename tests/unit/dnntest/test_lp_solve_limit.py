@@ -82,3 +82,22 @@ def test_driver_runs_with_the_solve_limit_repeat_exactly(tiny_mlp) -> None:
 def test_bad_limit_is_a_clear_error(bad: int) -> None:
     with pytest.raises(ValueError, match="max_solves must be >= 1"):
         LPEngine(max_solves=bad)
+
+
+def test_defaults_and_an_exact_only_search_that_cannot_succeed(tiny_mlp) -> None:
+    """The documented defaults (1 s per search, no solve limit); with the exact phase only
+    (``exact_share = 1``) a condition out of reach within epsilon ends as "not covered (why)" at an
+    infinite distance, the way the driver records it. Unit 2 of layer 0 is -x0 - 0.5 x1 + 0.7 > 0.1 at
+    the seed (0.9, 0.9) only if x moves by 0.5 or more (-0.65 now, 1.5 per unit of L_inf)."""
+    engine = LPEngine()
+    assert (engine.time_limit, engine.max_solves) == (1.0, None)
+    wrapper = ModelWrapper(tiny_mlp, input_shape=(2,), input_range=(-1.0, 1.0))
+    crit = NeuronCoverage(wrapper, threshold=0.1)
+    x = np.array([0.9, 0.9], np.float32)
+    res = LPEngine(exact_share=1.0, time_limit=60.0).search(wrapper, crit, crit.condition("nc:0:2"), x,
+                                                             norm="linf", epsilon=0.01)
+    assert res.candidate is None and res.distance == float("inf")
+    assert res.reason.startswith("not covered (") and res.reason.endswith(")"), res.reason
+    reach = LPEngine(exact_share=1.0, time_limit=60.0).search(wrapper, crit, crit.condition("nc:0:2"), x,
+                                                               norm="linf", epsilon=1.0)
+    assert reach.candidate is not None and reach.distance <= 1.0
