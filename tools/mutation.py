@@ -80,6 +80,13 @@ MODULES: dict[str, tuple[list[str], list[str]]] = {
 }
 
 
+#: Extra mutmut settings per module. ``replay``'s tests rebuild the tiny replay cache in each mutant's
+#: session (its code builds it), which mutmut's CPU-time limit (15 x 2 x (the tests' own time + 1 s),
+#: without the fixture) cut as a "timeout" that counts as killed: a longer constant keeps the limit for
+#: mutants that really loop.
+MUTMUT_EXTRA: dict[str, str] = {"replay": "timeout_constant = 60.0\n"}
+
+
 #: Mutations judged equivalent in this code base (they cannot change behaviour), with the reason. A
 #: surviving mutant whose changed line matches one is counted apart, not as a test gap.
 EQUIVALENT: tuple[tuple[str, str], ...] = (
@@ -169,7 +176,8 @@ def scratch_copy(module: str, where: Path) -> Path:
                f"only_mutate = {_toml_list(files)}\n"
                f"pytest_add_cli_args_test_selection = {_toml_list(tests)}\n"
                # slow tests (the ART cross-check on N_dr) are left to `make test`
-               'pytest_add_cli_args = ["-p", "no:cacheprovider", "-q", "--durations=0", "-m", "not slow"]\n')
+               'pytest_add_cli_args = ["-p", "no:cacheprovider", "-q", "--durations=0", "-m", "not slow"]\n'
+               + MUTMUT_EXTRA.get(module, ""))
     (work / "pyproject.toml").write_text(config)
     return work
 
