@@ -132,6 +132,10 @@ EQUIVALENT: tuple[tuple[str, str], ...] = (
      "a margin below the profiled low of 2e-6 instead of 1e-6: still strictly below it in float32"),
     (r'return \{"misclassify"\} if self\.satisfied\(None,',
      "misclassification's satisfied reads no condition"),
+    (r"f\(torch\.zeros\(\(2, \*info\.shape\), dtype=torch\.float32\)\)\)\[0\]",
+     "the zero input's value broadcast over two rows, of which row 0 is taken: the same value"),
+    (r"g(\.reshape\(r, -1\))?\[torch\.arange\(r\), idx\] = 2\.0",
+     "a link is where the propagated magnitude is > 0, and scaling the seed by 2 keeps every sign"),
     (r"make_criterion\(self\.criterion, self\.wrapper\(net\), seed=None\)",
      "the seed only samples per-neuron MC/DC pairs; the adversary's criteria are per feature map "
      "(all pairs)"),

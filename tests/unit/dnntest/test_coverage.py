@@ -213,3 +213,20 @@ def test_bad_parameters():
         make_criterion("kmnc", w)
     with pytest.raises(ValueError, match="unknown criterion"):
         make_criterion("bogus", w)
+
+
+def test_criteria_by_name_with_their_defaults(tiny_mlp):
+    """``make_criterion`` builds each family on the given network with the documented defaults:
+    per-neuron MC/DC keeps at most 20,000 sampled pairs (here fewer exist, so all of them), and
+    misclassification's one condition sits on that network's output layer."""
+    from wamival.detect.cnn import DetectionRefinementNet
+    from wamival.dnntest.coverage import Misclassification
+
+    w = ModelWrapper(tiny_mlp, input_shape=(2,), input_range=(-1, 1))
+    mis = make_criterion("misclassify", w)
+    assert isinstance(mis, Misclassification) and [c.layer for c in mis.conditions()] == ["4"]
+    big = ModelWrapper(DetectionRefinementNet(), input_shape=(4, 21, 21))
+    default = make_criterion("ss", big, granularity="neuron", seed=2)
+    explicit = MCDC(big, "ss", granularity="neuron", seed=2, max_pairs=20000)
+    assert [c.id for c in default.conditions()] == [c.id for c in explicit.conditions()]
+    assert default.sampled
