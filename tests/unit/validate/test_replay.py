@@ -146,3 +146,23 @@ def test_bad_input_is_a_clear_error(tiny_replay, tmp_path) -> None:
                target=10, s=3)
     with pytest.raises(FileNotFoundError, match="build the replay cache"):
         ReplayCache.load(tmp_path / "nothing", config=config)
+
+
+def test_window_indices_and_shapes_are_checked_at_the_boundary(tiny_replay) -> None:
+    """One past the last window of either network is out of range (a clear error naming the range, not
+    an IndexError), and a window of the wrong shape names the network it was meant for."""
+    from wamival.validate.replay import replay_frame
+
+    cache, config, models = tiny_replay.cache, tiny_replay.config, tiny_replay.models
+    record = next(cache.record(f) for f in cache.frames if len(cache.record(f).lp_windows))
+    for net, windows in (("dr", record.dr_windows), ("lp", record.lp_windows)):
+        name = "N_dr" if net == "dr" else "N_lp"
+        n = len(windows)
+        exact = f"^frame {record.frame}: {name} window index out of range 0\\.\\.{n - 1}$"
+        with pytest.raises(ValueError, match=exact):
+            replay_frame(record, {net: {n: windows[0]}}, models=models, config=config)
+        with pytest.raises(ValueError, match=f"{name} window index out of range"):
+            replay_frame(record, {net: {-1: windows[0]}}, models=models, config=config)
+        with pytest.raises(ValueError, match=f"^an {name} window must be uint8 of shape"):
+            replay_frame(record, {net: {0: windows[0][:, :-1]}}, models=models, config=config)
+        assert replay_frame(record, {net: {n - 1: windows[n - 1]}}, models=models, config=config) is not None
