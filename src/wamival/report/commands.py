@@ -151,13 +151,14 @@ def run(args: argparse.Namespace, config: Config) -> int:
             sections=sections,
         )
         written[tracker] = (records, analysis)
-        if any(r.extra.get("threat") == "image" for r in records) or args.window:
+        window = getattr(args, "window", None)  # callers that build their own namespace (the demo) omit it
+        if any(r.extra.get("threat") == "image" for r in records) or window:
             from wamival.report.threats import write_threat_comparison
 
-            page = write_threat_comparison(records, _window_records(args.window),
+            page = write_threat_comparison(records, _window_records(window),
                                            out / tracker if tracker else out,
                                            scene_dir=_campaign_section(campaign_config).get("scene"),
-                                           realisable=_realisable_rows(args.window))
+                                           realisable=_realisable_rows(window))
             print(f"threat models: {page.resolve()}")
     if "" not in written:
         from wamival.report.compare import write_comparison
