@@ -207,6 +207,26 @@ def models_digest(models: Any) -> str:
     return digest.hexdigest()
 
 
+#: Sub-packages whose code decides what a replay cache holds (the detections and the clean tracks).
+CACHED_CODE = ("detect", "track")
+
+
+def code_digest(packages: tuple[str, ...] = CACHED_CODE) -> str:
+    """SHA-256 (hex) of the package version and the sources of ``packages``: a cache built by other
+    detector or tracker code (an upgrade, a local edit) is rebuilt instead of silently reused."""
+    import hashlib
+
+    import wamival
+
+    root = Path(wamival.__file__).parent
+    digest = hashlib.sha256(wamival.__version__.encode())
+    for package in packages:
+        for path in sorted((root / package).rglob("*.py")):
+            digest.update(path.relative_to(root).as_posix().encode())
+            digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
 def campaign_run_config(config: Config, campaign: CampaignConfig) -> Config:
     """``config`` with the campaign's ``validate`` section and the tracker's ``max_steps`` set to the
     campaign's track length."""
@@ -354,15 +374,16 @@ def replay_cache(scene: Any, scene_dir: str | Path, directory: Path, *, config: 
                  start_frame: int, steps: int, start_points: dict[int, np.ndarray],
                  show_progress: bool | None = None, replace: bool = True):  # -> ReplayCache
     """The replay cache in ``directory``: reused when it was built from the same scene, weights,
-    detector configuration, track span and targets, else (re)built with one detector pass (with
-    ``replace`` false, an existing directory of other inputs is refused instead of replaced)."""
+    detector configuration, track span, targets and detector/tracker code (:func:`code_digest`), else
+    (re)built with one detector pass (with ``replace`` false, an existing directory of other inputs is
+    refused instead of replaced)."""
     from wamival.validate.replay import ReplayCache, build_cache, cache_key
 
     sections = ("registration", "background", "candidates", "cnn", "refine")
     detection = {k: config.to_dict()[k] for k in sections}
     key = cache_key(str(Path(scene_dir).resolve()), scene.metadata(), models_digest(models), detection,
                     start_frame, steps, {str(t): p for t, p in start_points.items()},
-                    {"warmup_frames": config.track.warmup_frames})
+                    {"warmup_frames": config.track.warmup_frames}, {"code": code_digest()})
     if directory.is_dir():
         try:
             cache = ReplayCache.load(directory, config=config)
@@ -371,8 +392,8 @@ def replay_cache(scene: Any, scene_dir: str | Path, directory: Path, *, config: 
         if cache is not None and cache.key == key:
             return cache
         if not replace:
-            raise ValueError(f"{directory} is not a replay cache of this scene, these models, track span and "
-                             "targets; give a new cache directory (it is built there)")
+            raise ValueError(f"{directory} is not a replay cache of this scene, these models, track span, "
+                             "targets and code; give a new cache directory (it is built there)")
     return build_cache(iter(scene), directory, config=config, models=models, start_frame=start_frame,
                        steps=steps, start_points=start_points, key=key, overwrite=True,
                        show_progress=show_progress)
