@@ -75,9 +75,13 @@ class ResidualNdr(torch.nn.Module):
 
 
 def _engine(name: str, args: argparse.Namespace):
+    """``gradient``, ``lp`` (the LP engine's defaults) or ``lp/METHOD`` (its sequential-LP phase on
+    ``slp_method=METHOD``, e.g. ``lp/highs-ipm``, the 2n-row LP of session 3)."""
     if name == "gradient":
         return GradientEngine(steps=50, seed=args.seed)
-    return LPEngine(time_limit=args.time_limit, max_solves=args.max_solves)
+    method = name.partition("/")[2]
+    extra = {"slp_method": method} if method else {}
+    return LPEngine(time_limit=args.time_limit, max_solves=args.max_solves, **extra)
 
 
 def _trained(name: str, make, args: argparse.Namespace) -> torch.nn.Module:
@@ -165,7 +169,9 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--epsilon", type=float, default=0.1)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--engines", default="gradient,lp", help="comma-separated: gradient, lp")
+    ap.add_argument("--engines", default="gradient,lp",
+                    help="comma-separated: gradient, lp, lp/SLP_METHOD (e.g. lp/highs-ipm: the LP engine's "
+                         "sequential-LP phase on the LP with 2n distance rows)")
     ap.add_argument("--max-solves", type=int, default=12, help="LP solves per search (LP engine)")
     ap.add_argument("--time-limit", type=float, default=30.0, help="LP engine seconds per search")
     ap.add_argument("--train-steps", type=int, default=300)
@@ -215,7 +221,7 @@ def main() -> None:
     print(f"N_dr activations of {args.inputs} windows: traced graph {traced.format(digits=4)}, forward hooks "
           f"{hooks.format(digits=4)}, traced / hooks {ratio(traced, hooks)}")
 
-    print(f"{'crit':12} {'engine':8} {'network':28} {'tests':>5} {'s / test':>30} {'s / iteration':>30}")
+    print(f"{'crit':12} {'engine':13} {'network':28} {'tests':>5} {'s / test':>30} {'s / iteration':>30}")
     base = "N_dr (chain)"
     for crit, gran in (("nc", "neuron"), ("ss", "feature")):
         for engine in args.engines.split(","):
@@ -228,7 +234,7 @@ def main() -> None:
             per_test = {name: Timing(tuple(r[0] for r in rs)) for name, rs in runs.items()}
             for name, rs in runs.items():
                 tests = sorted({r[2] for r in rs})
-                print(f"{crit + ' ' + gran:12} {engine:8} {name:28} {'/'.join(map(str, tests)):>5} "
+                print(f"{crit + ' ' + gran:12} {engine:13} {name:28} {'/'.join(map(str, tests)):>5} "
                       f"{per_test[name].format():>30} {Timing(tuple(r[1] for r in rs)).format():>30}")
             for name in nets:
                 if name != base:

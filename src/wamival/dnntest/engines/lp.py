@@ -22,8 +22,9 @@ on N_dr and how long they take are in BENCHMARKS.md, "DNN test generation"):
 
 That exact phase gets ``exact_share`` of the time. When it finds nothing the concrete pass confirms, a
 sequential-LP phase takes the rest: the pattern constraints are dropped (each LP keeps only the
-condition's own rows: a few dense rows, solved by HiGHS's interior point method, faster than its simplex
-on these degenerate L_inf LPs, as BENCHMARKS.md measures), each unconfirmed solution becomes the next
+condition's own rows: a few dense rows; with them alone the L_inf distance is a box for each t, so the
+LP is solved as the root in t of those rows' least violation over that box, without the 2n distance
+rows; ``_LinfRowsLP``), each unconfirmed solution becomes the next
 linearisation point (its own activation pattern), the units of "keep the sign" bounds that the concrete
 pass saw violated are enforced from then on, and the margin grows by ``margin_growth`` per step.
 Conditions on whole feature maps (per-map MC/DC) go straight to this phase (see ``_map_level``). Its
@@ -156,10 +157,14 @@ class _WarmLP:
         self.h.addCols(len(cost), cost.astype(np.float64), bounds[:, 0].astype(np.float64),
                        bounds[:, 1].astype(np.float64), 0, empty, empty, np.zeros(0))
         self.n_rows = 0
-        self.add_rows(a, b)
+        self.add_rows(a, b, with_t=True)
 
-    def add_rows(self, a: sp.csr_matrix, b: np.ndarray) -> None:
+    def add_rows(self, a: sp.csr_matrix, b: np.ndarray, *, with_t: bool = False) -> None:
+        """Rows ``a z <= b``; ``a`` has a column for every variable but the last (t, which the rows do
+        not read) unless ``with_t``."""
         a = sp.csr_matrix(a)
+        if not with_t:
+            a = sp.hstack([a, sp.csr_matrix((a.shape[0], 1))], format="csr")
         lower = np.full(a.shape[0], -highspy.kHighsInf)
         self.h.addRows(a.shape[0], lower, np.asarray(b, np.float64), a.nnz, a.indptr.astype(np.int32),
                        a.indices.astype(np.int32), a.data.astype(np.float64))
@@ -177,6 +182,117 @@ class _WarmLP:
         if status == highspy.HighsModelStatus.kTimeLimit:
             return "time limit", None
         return self.h.modelStatusToString(status), None
+
+
+class _LinfRowsLP:
+    """``min t`` over ``y`` with ``l <= y <= u``, ``|y_i| <= t <= epsilon`` and a few rows ``A y <= b``,
+    without the 2n rows of ``|y_i| <= t``: for a fixed t those are bounds of y, so
+
+        phi(t) = min { s : A y - s <= b, max(l, -t) <= y <= min(u, t) }
+
+    is an LP of the few rows alone, the LP is feasible at t exactly when phi(t) <= 0, and its optimum is
+    the root of phi. phi is convex (the set of (y, t) is) and non-increasing, and the LP's reduced costs
+    give its slope (an upper or lower bound of y that is +t or -t moves with t). Newton steps from below
+    never pass the root (a tangent of a convex function lies under it), so the iteration climbs to the
+    optimum, one warm-started dual-simplex solve per step (only the columns' bounds change); a step
+    that leaves the bracket is replaced by a bisection, and t = epsilon is tried before anything above
+    the last point below the root is accepted. The sequential-LP phase's LPs have 2 to a few dozen
+    rows over up to 1,764 columns; BENCHMARKS.md ("DNN test generation on general graphs") compares this
+    with the 2n-row LP. ``y`` is ``x' - x0`` (the perturbation from the seed); rows and solutions are
+    given and returned in the engine's variables ``delta = y + shift`` (``x' = x_lin + delta``)."""
+
+    #: phi(t) <= tol counts as feasible (HiGHS's own feasibility tolerance is 1e-7)
+    tol = 1e-9
+    max_steps = 60
+
+    def __init__(self, lower: np.ndarray, upper: np.ndarray, shift: np.ndarray, epsilon: float) -> None:
+        # x0 lies in the input range to 1e-6: keep 0 inside every box, so that t = 0 is a box
+        self.lower = np.minimum(np.asarray(lower, np.float64), 0.0)
+        self.upper = np.maximum(np.asarray(upper, np.float64), 0.0)
+        self.shift = np.asarray(shift, np.float64)
+        self.epsilon = float(epsilon)
+        self.n = self.lower.size
+        self.n_rows = 0
+        self.h = _new_highs()
+        self.h.setOptionValue("solver", "simplex")
+        empty = np.zeros(0, np.int32)
+        cost = np.zeros(self.n + 1)
+        cost[-1] = 1.0  # s, the largest row violation
+        lo = np.append(self.lower, -highspy.kHighsInf)
+        hi = np.append(self.upper, highspy.kHighsInf)
+        self.h.addCols(self.n + 1, cost, lo, hi, 0, empty, empty, np.zeros(0))
+        self._cols = np.arange(self.n, dtype=np.int32)
+        #: HiGHS solves made (one per value of t tried)
+        self.runs = 0
+
+    def add_rows(self, a: sp.csr_matrix, b: np.ndarray) -> None:
+        """Rows ``a delta <= b`` (a: (R, n))."""
+        a = sp.csr_matrix(a)
+        rhs = np.asarray(b, np.float64) - a @ self.shift
+        a = sp.hstack([a, sp.csr_matrix(-np.ones((a.shape[0], 1)))], format="csr")
+        self.h.addRows(a.shape[0], np.full(a.shape[0], -highspy.kHighsInf), rhs, a.nnz,
+                       a.indptr.astype(np.int32), a.indices.astype(np.int32), a.data.astype(np.float64))
+        self.n_rows += a.shape[0]
+
+    def _phi(self, t: float, end: float) -> tuple[str, float, float, np.ndarray]:
+        """(status, phi(t), its slope, y) at t."""
+        left = end - time.perf_counter()
+        if left <= 0:
+            return "time limit", 0.0, 0.0, np.zeros(0)
+        self.h.changeColsBounds(self.n, self._cols, np.maximum(self.lower, -t), np.minimum(self.upper, t))
+        self.h.setOptionValue("time_limit", float(left))
+        self.h.run()
+        self.runs += 1
+        status = self.h.getModelStatus()
+        if status == highspy.HighsModelStatus.kTimeLimit:
+            return "time limit", 0.0, 0.0, np.zeros(0)
+        if status != highspy.HighsModelStatus.kOptimal:
+            return self.h.modelStatusToString(status), 0.0, 0.0, np.zeros(0)
+        sol = self.h.getSolution()
+        reduced = np.asarray(sol.col_dual, np.float64)[: self.n]
+        # a column held at +t (negative reduced cost) or at -t (positive) moves phi as t moves
+        slope = (reduced[(reduced < 0) & (self.upper > t)].sum()
+                 - reduced[(reduced > 0) & (-self.lower > t)].sum())
+        return "optimal", float(self.h.getInfo().objective_function_value), float(slope), \
+            np.asarray(sol.col_value, np.float64)[: self.n]
+
+    def _optimal(self, t: float, y: np.ndarray) -> tuple[str, np.ndarray]:
+        return "optimal", np.append(y + self.shift, t)
+
+    def solve(self, time_limit: float) -> tuple[str, np.ndarray | None]:
+        """("optimal", (delta, t)), ("infeasible" | "time limit" | HiGHS's status text, None)."""
+        if self.n_rows == 0:
+            return self._optimal(0.0, np.zeros(self.n))
+        end = time.perf_counter() + time_limit
+        status, phi, slope, y = self._phi(0.0, end)
+        if status != "optimal":
+            return status, None
+        if phi <= self.tol:
+            return self._optimal(0.0, y)
+        below = (0.0, phi, slope)  # the last t known to be below the root, phi and slope there
+        above: tuple[float, np.ndarray] | None = None  # the best t known to be feasible, and its y
+        for _ in range(self.max_steps):
+            t_lo, phi_lo, slope_lo = below
+            t_hi = self.epsilon if above is None else above[0]
+            step = t_lo - phi_lo / slope_lo if slope_lo < 0 else np.inf
+            newton = t_lo < step < t_hi
+            t = step if newton else (self.epsilon if above is None else 0.5 * (t_lo + t_hi))
+            status, phi, slope, y = self._phi(t, end)
+            if status != "optimal":
+                return status, None
+            if phi <= self.tol:
+                if newton:
+                    return self._optimal(t, y)
+                above = (t, y)
+            elif above is None and t >= self.epsilon:
+                return "infeasible", None
+            else:
+                below = (t, phi, slope)
+            if above is not None and above[0] - below[0] <= 1e-12 + 1e-9 * above[0]:
+                break
+        if above is None:
+            return f"no root of the parametric LP within epsilon after {self.max_steps} steps", None
+        return self._optimal(*above)
 
 
 @functools.lru_cache(maxsize=8)
@@ -239,7 +355,10 @@ class LPEngine(Engine):
         Factor (>= 1) on the margin after each unconfirmed sequential-LP step.
     method, slp_method : str
         Solvers of the exact and the sequential-LP phase, named as ``scipy.optimize.linprog`` names them:
-        ``highs`` (HiGHS chooses), ``highs-ds`` (dual simplex) or ``highs-ipm`` (interior point).
+        ``highs`` (HiGHS chooses), ``highs-ds`` (dual simplex) or ``highs-ipm`` (interior point), on the
+        LP with the 2n distance rows of ``|x' - x0| <= t``; ``slp_method`` may also be ``parametric``
+        (the default): the same LP without the distance rows, solved as a root of its few rows'
+        violation in t (:class:`_LinfRowsLP`; same optimal t, a few times faster).
     """
 
     name = "lp"
@@ -260,7 +379,7 @@ class LPEngine(Engine):
         slp_steps: int = 8,
         margin_growth: float = 4.0,
         method: str = "highs",
-        slp_method: str = "highs-ipm",
+        slp_method: str = "parametric",
     ) -> None:
         if time_limit <= 0 or max_rounds < 1 or relinearise < 1 or margin <= 0:
             raise ValueError("time_limit and margin must be > 0, max_rounds and relinearise >= 1")
@@ -271,9 +390,9 @@ class LPEngine(Engine):
                 f"exact_share must be in [0, 1], slp_steps >= 0 and margin_growth >= 1, got {exact_share}, "
                 f"{slp_steps}, {margin_growth}"
             )
-        for key, value in (("method", method), ("slp_method", slp_method)):
-            if value not in _SOLVERS:
-                raise ValueError(f"{key} must be one of {', '.join(_SOLVERS)}, got {value!r}")
+        for key, value, extra in (("method", method, ()), ("slp_method", slp_method, ("parametric",))):
+            if value not in (*_SOLVERS, *extra):
+                raise ValueError(f"{key} must be one of {', '.join((*_SOLVERS, *extra))}, got {value!r}")
         self.time_limit = float(time_limit)
         self.max_solves = None if max_solves is None else int(max_solves)
         self.max_rounds = int(max_rounds)
@@ -472,14 +591,18 @@ class LPEngine(Engine):
             elif i in state.sticky:
                 sel = state.sticky[i]
                 add_bounds(r, r.units[sel], r.low[sel], r.high[sel], margin)
-        xl_free = xl[free].double().numpy()
-        bounds = np.stack([np.append(lo - xl_free, 0.0), np.append(hi - xl_free, eps)], axis=1)
-        dist_a = _distance_rows(n)
-        diff = (x0f[free] - xl[free]).numpy()
-        dist_b = np.concatenate([diff, -diff])
-        cost = np.zeros(n + 1)
-        cost[-1] = 1.0
-        lp = _WarmLP(cost, bounds, dist_a, dist_b, _SOLVERS[self.method if pattern else self.slp_method])
+        diff = (x0f[free] - xl[free]).double().numpy()
+        lp: _WarmLP | _LinfRowsLP
+        if not pattern and self.slp_method == "parametric":
+            x0_free = x0f[free].double().numpy()
+            lp = _LinfRowsLP(lo - x0_free, hi - x0_free, diff, eps)
+        else:
+            xl_free = xl[free].double().numpy()
+            bounds = np.stack([np.append(lo - xl_free, 0.0), np.append(hi - xl_free, eps)], axis=1)
+            cost = np.zeros(n + 1)
+            cost[-1] = 1.0
+            lp = _WarmLP(cost, bounds, _distance_rows(n), np.concatenate([diff, -diff]),
+                         _SOLVERS[self.method if pattern else self.slp_method])
         added_rows = 0
         for _ in range(self.max_rounds):
             left = deadline - time.perf_counter()
@@ -489,8 +612,7 @@ class LPEngine(Engine):
                 return f"LP-solve limit of {self.max_solves} per search reached"
             if len(rows) > added_rows:
                 a_new = sp.csr_matrix(np.vstack(rows[added_rows:]))
-                lp.add_rows(sp.hstack([a_new, sp.csr_matrix((a_new.shape[0], 1))], format="csr"),
-                            np.concatenate(rhs[added_rows:]))
+                lp.add_rows(a_new, np.concatenate(rhs[added_rows:]))
                 added_rows = len(rows)
             t0 = time.perf_counter()
             status, solution = lp.solve(max(left, 1e-3))
