@@ -67,10 +67,11 @@ MODULES: dict[str, tuple[list[str], list[str]]] = {
     "engines": (["src/wamival/dnntest/engines/base.py", "src/wamival/dnntest/engines/gradient.py",
                  "src/wamival/dnntest/engines/l0.py"],
                 ["tests/unit/dnntest/test_engine_contracts.py", "tests/unit/dnntest/test_engines.py",
-                 "tests/unit/dnntest/test_engine_results.py"]),
+                 "tests/unit/dnntest/test_engine_results.py",
+                 "tests/unit/dnntest/test_engine_search_mutants.py"]),
     "lp": (["src/wamival/dnntest/engines/lp.py"],
            ["tests/unit/dnntest/test_engines.py", "tests/unit/dnntest/test_engine_results.py",
-            "tests/unit/dnntest/test_lp_solve_limit.py"]),
+            "tests/unit/dnntest/test_lp_solve_limit.py", "tests/unit/dnntest/test_engine_search_mutants.py"]),
     "distance": (["src/wamival/validate/distance.py"],
                  ["tests/unit/validate/test_distance.py", "tests/unit/validate/test_distance_contracts.py"]),
     "adversary": (["src/wamival/validate/adversary.py"],
@@ -137,6 +138,19 @@ EQUIVALENT: tuple[tuple[str, str], ...] = (
      "the zero input's value broadcast over two rows, of which row 0 is taken: the same value"),
     (r"g(\.reshape\(r, -1\))?\[torch\.arange\(r\), idx\] = 2\.0",
      "a link is where the propagated magnitude is > 0, and scaling the seed by 2 keeps every sign"),
+    (r"torch\.as_tensor\(a, \) - |- torch\.as_tensor\(b, \)\)\.reshape",
+     "as_tensor keeps an array's or tensor's dtype, and the difference is promoted to float64 exactly"),
+    (r"label = label\.expand\(out\.shape\[0\]\) if \(label\.numel\(\) == 1\) or True",
+     "a label per row expanded to the number of rows is itself"),
+    (r"for step in range\(self\.steps \+ 2\):", "the loop ends at its break when step == steps"),
+    (r"x\[1:\] = self\._project\(x\[1:\] - epsilon \* noise",
+     "the random starts' noise is symmetric about 0: its negative has the same distribution"),
+    (r"if int\(changed\.sum\(\)\) > budget:",
+     "with the budget spent, the extra round may change min(per_round, 0) = 0 elements and stops"),
+    (r"end = torch\.where\(g >= 0,",
+     "where g == 0 the effect g * (end - x) is 0 for either end, and a zero effect is never chosen"),
+    (r"effect\[changed\] = 1\.0",
+     "changed elements rank among the non-negative effects either way, which are never chosen"),
     (r"make_criterion\(self\.criterion, self\.wrapper\(net\), seed=None\)",
      "the seed only samples per-neuron MC/DC pairs; the adversary's criteria are per feature map "
      "(all pairs)"),
@@ -167,7 +181,6 @@ def _toml_list(items: list[str]) -> str:
 
 def scratch_copy(module: str, where: Path) -> Path:
     """A copy of the repository configured to mutate ``module``."""
-    files, tests = MODULES[module]
     work = where / module
     shutil.copytree(ROOT / "src", work / "src", ignore=shutil.ignore_patterns("__pycache__"))
     shutil.copytree(ROOT / "tests", work / "tests", ignore=shutil.ignore_patterns("__pycache__"))
@@ -175,6 +188,14 @@ def scratch_copy(module: str, where: Path) -> Path:
     if shared.exists():  # tests reach the shared data as ../shared
         (where / "shared").unlink(missing_ok=True)
         (where / "shared").symlink_to(shared.resolve())
+    write_config(work, module)
+    return work
+
+
+def write_config(work: Path, module: str) -> None:
+    """The scratch copy's ``pyproject.toml``: the repository's, with a ``[tool.mutmut]`` section naming the
+    module's files and its tests as :data:`MODULES` lists them now."""
+    files, tests = MODULES[module]
     config = (ROOT / "pyproject.toml").read_text()
     config += ("\n[tool.mutmut]\n"
                'source_paths = ["src/"]\n'
@@ -184,7 +205,6 @@ def scratch_copy(module: str, where: Path) -> Path:
                'pytest_add_cli_args = ["-p", "no:cacheprovider", "-q", "--durations=0", "-m", "not slow"]\n'
                + MUTMUT_EXTRA.get(module, ""))
     (work / "pyproject.toml").write_text(config)
-    return work
 
 
 #: Modules whose code takes no part in building the tests' tiny replay cache (a detector pass and the
@@ -259,6 +279,32 @@ def _generate(work: Path) -> None:
     subprocess.run([sys.executable, "-c", script], cwd=work, env=_env(), check=True, capture_output=True)
 
 
+def _results(work: Path) -> dict[Path, dict]:
+    """Each mutant file's meta (results by mutant, hashes by function) of a scratch copy."""
+    return {m: json.loads(m.read_text()) for m in sorted((work / "mutants").rglob("*.meta"))}
+
+
+def _restore_results(work: Path, before: dict[Path, dict], rerun: set[str]) -> int:
+    """Give back the results a resumed run reset: mutmut 3.10 resets every result when the test selection
+    changes (a test file added to :data:`MODULES`), although tests added can only kill more. A mutant not
+    rerun whose function is unchanged gets its earlier result again; returns how many did."""
+    restored = 0
+    for meta, old in before.items():
+        if not meta.exists():
+            continue
+        new = json.loads(meta.read_text())
+        hashes = old["hash_by_function_name"]
+        same = {f for f, h in new["hash_by_function_name"].items() if hashes.get(f) == h}
+        for key, code in old["exit_code_by_key"].items():
+            function = key.rsplit("__mutmut_", 1)[0].rsplit(".", 1)[-1]
+            if (code is not None and key not in rerun and function in same
+                    and new["exit_code_by_key"].get(key, 0) is None):
+                new["exit_code_by_key"][key] = code
+                restored += 1
+        meta.write_text(json.dumps(new))
+    return restored
+
+
 def resume(work: Path, children: int, sample: int | None = None, sample_seed: int = 0) -> dict[str, object]:
     """Copy the current ``src/`` and ``tests/`` into a kept scratch copy, and rerun its survivors (and,
     with ``sample``, a seeded random sample of its untested mutants: those of a run cut short, and those
@@ -270,6 +316,8 @@ def resume(work: Path, children: int, sample: int | None = None, sample_seed: in
     for part in ("src", "tests"):
         shutil.rmtree(work / part)
         shutil.copytree(ROOT / part, work / part, ignore=shutil.ignore_patterns("__pycache__"))
+    write_config(work, module)  # tests added to the module's list since the copy was made judge it too
+    before = _results(work)
     _generate(work)
     results = subprocess.run([sys.executable, "-m", "mutmut", "results"], cwd=work, env=_env(),
                              capture_output=True, text=True, check=False).stdout
@@ -281,8 +329,10 @@ def resume(work: Path, children: int, sample: int | None = None, sample_seed: in
         extra = sorted(random.Random(sample_seed).sample(left, min(sample, len(left))))
     names = survivors + extra
     seconds = _mutmut_run(work, children, names) if names else 0.0
+    restored = _restore_results(work, before, set(names))
     row = {"module": module, "files": MODULES[module][0], "tests": MODULES[module][1],
-           "seconds": round(seconds, 1), "resumed_survivors": len(survivors), **rescore(work)}
+           "seconds": round(seconds, 1), "resumed_survivors": len(survivors), "restored": restored,
+           **rescore(work)}
     if extra:
         row.update(untested_sampled=extra)
     return row
