@@ -252,6 +252,17 @@ def test_l2_steps_with_several_restarts_on_a_wider_input() -> None:
     np.testing.assert_allclose(res.candidate - x0, 0.46 / np.sqrt(5), atol=1e-5)
 
 
+def test_sign_steps_leave_elements_without_gradient_where_they_are() -> None:
+    """x0 - 0.68 > 0 from (0.5, 0.5) with L_inf sign steps of 0.05: element 0 rises to 0.7 in 4 steps,
+    element 1 (zero weight, zero gradient, sign 0) stays at 0.5."""
+    wrapper = _linear([1.0, 0.0], -0.68)
+    crit = NeuronCoverage(wrapper)
+    res = GradientEngine(steps=10, step_size=0.05).search(
+        wrapper, crit, crit.conditions()[0], np.full(2, 0.5, np.float32), norm="linf", epsilon=0.3)
+    assert res.reason == "ok"
+    np.testing.assert_allclose(res.candidate, [0.7, 0.5], atol=1e-6)
+
+
 def test_default_step_is_two_and_a_half_epsilon_over_the_steps() -> None:
     """steps = 10, epsilon = 0.2: the default step is 0.05, so x0 + x1 - 1.08 > 0 from (0.5, 0.5) is met
     after one sign step, at L_inf distance 0.05."""
