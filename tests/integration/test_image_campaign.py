@@ -177,3 +177,122 @@ def test_report_compares_the_threat_models_on_the_same_grid(
         from wamival.report.commands import _window_records
 
         _window_records(str(image_campaign))
+
+
+STRATEGY_CAMPAIGN = """
+targets = [10, 11]
+start_frame = 6
+steps = 9
+starts = [3]
+lengths = [1]
+strategies = ["decoy", "shift"]
+trackers = ["paper", "multi"]
+norms = ["linf"]
+attack_budgets = [40.0]
+thresholds = [5.0]
+distance = "max"
+threat = "image"
+
+[image]
+region = "patch"
+patch_px = 48
+rounds = 2
+steps = 8
+"""
+
+
+@pytest.mark.slow
+def test_decoy_and_shift_under_both_trackers_are_reproduced_by_plain_detect_and_track(
+    scene_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import torch
+
+    from wamival.campaign.store import load_store
+    from wamival.cli import main
+    from wamival.track.track_io import read_track_csv
+
+    torch.set_num_threads(1)
+    campaign = tmp_path / "campaign.toml"
+    campaign.write_text(f'scene = "{scene_dir}"\n{STRATEGY_CAMPAIGN}', encoding="utf-8")
+    out = tmp_path / "out"
+    assert main(["campaign", str(campaign), "--out", str(out), "--workers", "1"]) == 0
+    moved: dict[tuple[str, str], int] = {}
+    for tracker in ("paper", "multi"):
+        with load_store(out / tracker / "results.sqlite") as store:
+            records = store.records()
+        assert len(records) == 4 and all(r.ok for r in records), [r.error for r in records]
+        for r in records:
+            directory = Path(r.extra["attack_dir"])
+            assert directory.parent == out / tracker / "attacks"
+            assert directory.name == f"{r.key.target}_s3_k1_{r.key.strategy}_linf_40"
+            assert ("multi" in r.extra) == (tracker == "multi")
+            monkeypatch.chdir(directory)
+            for argv in _commands(directory / "reproduce.sh"):
+                assert main(argv) == 0
+            assert (directory / "track.csv").read_bytes() == (directory / "attacked_track.csv").read_bytes()
+            np.testing.assert_array_equal(read_track_csv(directory / "track.csv").xy, r.attacked)
+            key = (tracker, r.key.strategy)
+            moved[key] = moved.get(key, 0) + (r.distances.max > 0)
+    # each strategy under each tracker moved the attacked track off the clean one on some run: the
+    # reproduction above is of attacks that did something
+    assert min(moved.values()) >= 1 and len(moved) == 4, moved
+
+
+@pytest.mark.slow
+def test_search_threat_image_writes_its_schedule_as_a_scene_the_plain_detector_reproduces(
+    scene_dir: Path, tmp_path: Path
+) -> None:
+    import json
+
+    import torch
+
+    from wamival.cli import main
+    from wamival.config import Config
+    from wamival.detect.models import resolve_models
+    from wamival.imagespace.realise import reproduce_track
+
+    torch.set_num_threads(1)
+    out = tmp_path / "search"
+    argv = ["--set", "cnn.threads=1", "search", str(scene_dir), "--target-id", "10", "--start-frame", "6",
+            "--steps", "9", "--first-step", "3", "--last-step", "4", "--max-frames", "2", "--method",
+            "greedy", "--strategies", "miss", "--threat", "image", "--epsilon", "40", "--patch-px", "48",
+            "--threshold", "5", "--out", str(out)]
+    assert main(argv) == 0
+    doc = json.loads((out / "search.json").read_text(encoding="utf-8"))
+    assert (doc["threat"], doc["engine"], doc["attack_budget"], doc["image"]["patch_px"]) == (
+        "image", "image-pgd", 40.0, 48)
+    assert doc["min_frames"] == 1 and doc["schedule"][0]["net"] == "image"
+    assert doc["schedule"][0]["linf"] <= 40 / 255
+    assert doc["attack_dir"] == str(out / "attack")
+    import dataclasses
+
+    config = Config()
+    config = dataclasses.replace(config, cnn=dataclasses.replace(config.cnn, threads=1),
+                                 track=dataclasses.replace(config.track, max_steps=9))
+    track = reproduce_track(out / "attack", config=config, models=resolve_models(None, config.cnn))
+    np.testing.assert_array_equal(track.xy, np.asarray(doc["attacked_track"]))
+
+
+@pytest.mark.parametrize(
+    "extra, match",
+    [
+        (["--epsilon", "0"], r"--epsilon = 0 with threat = \"image\" is in grey levels"),
+        (["--epsilon", "300"], r"must be in \(0, 255\]"),
+        (["--norm", "l0"], "--threat image --norm l0 needs --epsilon"),
+        (["--patch-px", "600"], "--patch-px = 600 is larger than the frames"),
+    ],
+)
+def test_search_threat_image_bad_input_is_one_line_before_any_work(
+    scene_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], extra: list, match: str
+) -> None:
+    import re
+
+    from wamival.cli import main
+
+    out = tmp_path / "search"
+    argv = ["search", str(scene_dir), "--target-id", "10", "--start-frame", "6", "--steps", "9",
+            "--threat", "image", "--out", str(out), *extra]
+    assert main(argv) != 0
+    err = capsys.readouterr().err.strip()
+    assert re.search(match, err) and "\n" not in err, err
+    assert not out.exists()

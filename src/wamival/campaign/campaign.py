@@ -93,6 +93,9 @@ class WorkerSpec:
     scene: str | None = None
     image: dict[str, Any] | None = None
     attacks_dir: str | None = None
+    #: threat = "image": the grid has several (strategy, norm, budget) settings, so each attack
+    #: directory's name carries its setting (:func:`wamival.imagespace.realise.attack_dirname`)
+    attack_names_with_setting: bool = False
 
 
 def load_campaign_models(models: str | None, cnn: Any = None):  # -> DetectorModels
@@ -431,8 +434,10 @@ def run_campaign(
         spec = WorkerSpec(str(cache.directory), c.models, prepared.config.to_dict(),
                           threads=1 if executor.workers > 1 else 2, certify=c.certify)
         if c.threat == "image":
+            settings = len(c.strategies) * len(c.norms) * len(c.attack_budgets)
             spec = dataclasses.replace(spec, scene=c.scene, image=dataclasses.asdict(c.image),
-                                       attacks_dir=str(prepared.out / ATTACKS_DIRNAME))
+                                       attacks_dir=str(prepared.out / ATTACKS_DIRNAME),
+                                       attack_names_with_setting=settings > 1)
         tasks = [CampaignTask(key, tuple(c.thresholds)) for key in c.run_keys(prepared.targets)]
         summary = run_into_store(prepared.store, tasks, run_task, key_of=task_key, setup=load_worker,
                                  setup_arg=spec, executor=executor, retry_failed=retry_failed,

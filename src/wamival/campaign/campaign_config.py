@@ -178,13 +178,8 @@ class CampaignConfig:
             if image:
                 check_image_budget(norm, budget, key="campaign: attack_budgets")
         if image:
-            _require(self.strategies == ("miss",), "strategies", "must be [\"miss\"] with threat = \"image\" "
-                     f"(the image-space attack makes the target's detections disappear), got "
-                     f"{list(self.strategies)}")
             _require(not self.certify, "certify", "must be false with threat = \"image\" (the bounds are "
                      "over the window model's budget ball, not over frame pixels)")
-            _require(self.trackers == ("paper",), "trackers", "must be [\"paper\"] with threat = \"image\" "
-                     f"(the image-space attack follows the single-target tracker), got {list(self.trackers)}")
         for threshold in self.thresholds:
             self._check(plural, threshold=threshold)
         if v.engine != "auto":

@@ -1,6 +1,7 @@
 """Image-space Test(s, k): perturb the pixels of k frames, through the whole detector, and measure.
 
-The search, for the ``miss`` goal (the target's detection disappears on every attacked frame):
+The search (the goals of each round come from :mod:`wamival.imagespace.goals`: the image model's own
+``miss``, the target's detections disappear, or any window-model strategy carried into image space):
 
 1. **Warm start.** A detector is started on the clean frames F - L .. F - 1 (F the first attacked
    frame, L = ``background.n_frames``): its frame buffer and registrations are then those of a run from
@@ -11,12 +12,13 @@ The search, for the ``miss`` goal (the target's detection disappears on every at
    of every attacked frame near the tracker's prediction are linear functions of the attacked frames'
    pixels (:mod:`wamival.imagespace.warpmap`: the current channel directly, the previous-frame channels
    through the warps). The pixels are optimised through that map and both CNNs by projected gradient
-   steps (PyTorch autograd) within the budget and region, pushing N_dr's vehicle logit below
-   ``refine.dr_threshold`` and N_lp's heat-map cells near the prediction below ``refine.lp_threshold``.
+   steps (PyTorch autograd) within the budget and region, pushing each goal's N_dr vehicle logit to its
+   side of ``refine.dr_threshold`` and its N_lp heat-map cells to their side of ``refine.lp_threshold``
+   (``miss``: every candidate and cell near the prediction below).
    The perturbation is rounded to uint8 frames and the **detector itself** (registration, background,
    threshold, morphology, components, both CNNs, blob rules) runs again on the perturbed frames; the
-   tracker follows. This repeats (``image.rounds``) while the candidates near the target or the
-   tracker's associations change, and stops when the target is missed on every attacked frame.
+   tracker follows. This repeats (``image.rounds``) while the goals or the tracker's associations
+   change, and stops when the tracker leaves the target's clean detection on every attacked frame.
 3. **Measure.** The round with the most attacked frames missed (then the largest track distance) is
    kept. The detector continues on the clean frames after the attack for L more frames, since an
    attacked frame stays in the background median and in the previous-frame channels of the frames after
@@ -44,11 +46,16 @@ import torch
 from wamival.config import Config
 from wamival.detect.models import DetectorModels
 from wamival.detect.pipeline import Detector
+from wamival.imagespace.goals import FrameGoals as _FrameGoals
+from wamival.imagespace.goals import miss_goals, strategy_goals
 from wamival.imagespace.threat import ImageThreat, check_image_budget, check_patch_fits
 from wamival.imagespace.warpmap import Box, window_operators
+from wamival.track.multi import MultiTrackResult
 from wamival.types import FrameDetections, FrameRecord, Track, TrackStep
+from wamival.validate.adversary import Strategy, make_strategy
 from wamival.validate.records import RunKey, RunRecord
 from wamival.validate.replay import ReplayCache, resume_target
+from wamival.vocab import STRATEGIES, one_of
 
 __all__ = ["ImageAttack", "WarmStart", "image_attack", "run_image_test", "warm_start"]
 
@@ -299,6 +306,8 @@ class ImageAttack:
     later : list of dict
         Per frame after the attacked ones that the attack still reaches: candidates and detections
         compared with the clean run's.
+    multi_run : MultiTrackResult or None
+        With the multi-target tracker, its whole run on the attacked detections (None: the paper's).
     """
 
     frames: dict[int, np.ndarray]
@@ -308,6 +317,7 @@ class ImageAttack:
     track: Track
     rounds: list[dict[str, Any]]
     later: list[dict[str, Any]]
+    multi_run: MultiTrackResult | None = None
 
 
 def _missed(track: Track, clean: Track, frames: Sequence[int], same_location_px: float) -> int:
@@ -332,11 +342,14 @@ def _clean_backgrounds(
     cache: ReplayCache,
     boxes: Mapping[int, Box],
 ) -> dict[int, np.ndarray]:
-    """The clean background of each attacked frame's box (the detector's own median, on clean frames)."""
+    """The clean background of each attacked frame's box (the detector's own median, on the clean
+    ``frames`` in order; ``boxes`` names the attacked ones)."""
     model = copy.deepcopy(warm.front.background)
     out = {}
     for f in frames:
         result = model.update(images[f], cache.detections[f].cur_from_prev)
+        if f not in boxes:
+            continue
         x0, y0, w, h = boxes[f]
         crop = images[f] if result is None else result.background
         out[f] = crop[y0 : y0 + h, x0 : x0 + w]
@@ -371,21 +384,31 @@ def image_attack(
     norm: str,
     budget: float,
     warm: WarmStart | None = None,
+    strategy: str | Strategy | Mapping[int, str | Strategy] = "miss",
 ) -> ImageAttack:
-    """Attack the pixels of ``frames`` (consecutive) so that ``target``'s detections are missed.
+    """Attack the pixels of ``frames`` towards ``strategy``'s goal on each of them.
 
-    See the module notes for the search. ``warm`` (a :func:`warm_start` at ``frames[0]``) may be shared
-    between attacks starting on the same frame.
+    See the module notes for the search. ``frames`` are distinct frames in increasing order, not
+    necessarily consecutive (the detector runs on the clean frames between them). ``strategy`` is the
+    name ``miss`` (the image model's own rule, :func:`~wamival.imagespace.goals.miss_goals`), any other
+    strategy name or :class:`~wamival.validate.adversary.Strategy` (its choice carried into image space,
+    :func:`~wamival.imagespace.goals.strategy_goals`), or a mapping frame -> either, one per attacked
+    frame. ``warm`` (a :func:`warm_start` at ``frames[0]``) may be shared between attacks starting on
+    the same frame.
     """
     check_image_budget(norm, budget)
     shape = scene.shape
     check_patch_fits(threat, shape)
-    frames = list(frames)
+    frames = sorted(int(f) for f in frames)
+    if not frames or len(set(frames)) != len(frames):
+        raise ValueError(f"image_attack: frames must be distinct frame numbers, got {frames}")
+    plans = _strategies(strategy, frames)
     first, n_prev = frames[0], config.cnn.n_previous
+    span = list(range(first, frames[-1] + 1))
     warm = warm or warm_start(scene, first, config=config, models=models, cache=cache)
     if warm.frame != first:
         raise ValueError(f"the warm start is for frame {warm.frame}, the attack starts on frame {first}")
-    clean_images = {f: scene.frame(f).image for f in frames}
+    clean_images = {f: scene.frame(f).image for f in span}
     clean_track = cache.track(target)
     clean_at = {st.frame: st for st in clean_track.steps}
     h_known: dict[int, np.ndarray | None] = dict(warm.cur_from_prev)
@@ -403,14 +426,11 @@ def image_attack(
     dr_net, lp_net = models.dr.eval(), models.lp.eval()
     delta_bc = float(config.candidates.threshold)
     dr_c, lp_c = _logit(config.refine.dr_threshold), _logit(config.refine.lp_threshold)
-    cell = config.cnn.lp_window / config.cnn.lp_output
     g = config.cnn.lp_output
-    cell_xy = np.stack(
-        np.meshgrid(np.arange(g) * cell + (cell - 1) / 2, np.arange(g) * cell + (cell - 1) / 2), axis=-1
-    ).reshape(-1, 2)
-    records = {f: cache.record(f) for f in frames}
+    clean_records = {f: cache.record(f) for f in span}
+    records = dict(clean_records)
     backgrounds = _clean_backgrounds(
-        warm, clean_images, frames, cache, {f: v.box for f, v in variables.items()}
+        warm, clean_images, span, cache, {f: v.box for f, v in variables.items()}
     )
     images = dict(clean_images)
     end_front = None
@@ -434,20 +454,16 @@ def image_attack(
             if len(track.xy) and len(clean_track.xy)
             else 0.0
         )
-        zones = {f: _zone(steps[f], config) for f in frames if f in steps}
-        near = {
-            f: tuple(np.flatnonzero(np.hypot(*(records[f].candidates.xy - c).T) <= r).tolist())
-            for f, (c, r) in zones.items()
-        }
+        goals = _round_goals(plans, cache, target, clean_records, records, steps, first=first, config=config)
         signature = (
-            tuple(sorted(near.items())),
+            tuple((f, gl.signature()) for f, gl in sorted(goals.items())),
             tuple((f, steps[f].detection_key) for f in frames if f in steps),
         )
         rounds.append(
             {
                 "round": round_no,
                 "missed": missed,
-                "near_candidates": sum(len(v) for v in near.values()),
+                "near_candidates": sum(len(gl.touched) for gl in goals.values()),
                 "changed": signature != last_signature,
                 "wall_s": time.perf_counter() - t_round,
             }
@@ -470,11 +486,12 @@ def image_attack(
         last_signature = signature
         # the windows fixed by the current candidates: anchors are the detector's own uint8 windows
         boxes = {f: v.box for f, v in variables.items()}
-        dr_parts, lp_parts, lp_cells = [], [], []
-        for f, (centre, radius) in zones.items():
+        dr_parts, dr_sides, lp_parts, lp_down, lp_up = [], [], [], [], []
+        for f, gl in goals.items():
             rec = records[f]
-            dr_idx = np.array(near[f], np.int64)
-            if dr_idx.size:
+            if gl.dr:
+                dr_idx = np.array([i for i, _ in gl.dr], np.int64)
+                dr_sides.append(np.array([side for _, side in gl.dr], np.float32))
                 dr_parts.append(
                     (
                         rec.dr_windows[dr_idx],
@@ -483,26 +500,29 @@ def image_attack(
                         ),
                     )
                 )
-            for w, (origin, members) in enumerate(zip(rec.lp.origins, rec.lp.members, strict=True)):
-                if not np.isin(members, dr_idx).any():
-                    continue  # placed for blobs away from the target: not where the tracker looks
-                cells = np.flatnonzero(np.hypot(*(cell_xy + origin - centre).T) <= radius)
-                if cells.size:
-                    lp_cells.append(len(lp_parts) * g * g + cells)
-                    lp_parts.append(
-                        (
-                            rec.lp_windows[w : w + 1],
-                            window_operators(
-                                boxes, f, rec.lp.origins[w : w + 1], config.cnn.lp_window, n_prev + 1, h_known
-                            ),
-                        )
+            for w, down, up in gl.lp:
+                offset = len(lp_parts) * g * g
+                lp_down.extend(offset + c for c in down)
+                lp_up.extend(offset + c for c in up)
+                lp_parts.append(
+                    (
+                        rec.lp_windows[w : w + 1],
+                        window_operators(
+                            boxes, f, rec.lp.origins[w : w + 1], config.cnn.lp_window, n_prev + 1, h_known
+                        ),
                     )
+                )
         dr_block = _Block.stack(dr_parts, boxes)
         lp_block = _Block.stack(lp_parts, boxes)
-        lp_index = torch.from_numpy(np.concatenate(lp_cells)) if lp_cells else None
-        for f in zones:
-            _erase_blobs(variables[f], records[f], near[f], backgrounds[f], norm, budget)
-        active = {f: _blob_mask(v, records[f], near.get(f, ())) for f, v in variables.items()}
+        dr_side = torch.from_numpy(np.concatenate(dr_sides)) if dr_sides else None
+        down_index = torch.tensor(lp_down, dtype=torch.long)
+        up_index = torch.tensor(lp_up, dtype=torch.long)
+        for f, gl in goals.items():
+            if gl.erase:
+                _erase_blobs(variables[f], records[f], gl.erase, backgrounds[f], norm, budget)
+        empty = _FrameGoals((), (), (), ())
+        active = {f: _blob_mask(v, records[f], goals.get(f, empty).touched) for f, v in variables.items()}
+        erased = {f: _blob_mask(v, records[f], goals.get(f, empty).erase) for f, v in variables.items()}
         bg_t = {f: torch.from_numpy(b.astype(np.float32)) for f, b in backgrounds.items()}
         anchors = {f: v.delta.detach().clone() for f, v in variables.items()}
         for v in variables.values():
@@ -512,15 +532,16 @@ def image_attack(
             loss = torch.zeros(())
             if dr_block is not None:
                 logits = dr_net(dr_block.windows(moved) / 255.0)
-                loss = loss + torch.relu(logits[:, 1] - logits[:, 0] - dr_c + threat.margin).sum()
+                loss = loss + torch.relu(dr_side * (logits[:, 1] - logits[:, 0] - dr_c) + threat.margin).sum()
             if lp_block is not None:
                 heat = lp_net(lp_block.windows(moved) / 255.0).reshape(-1)
-                loss = loss + torch.relu(heat[lp_index] - lp_c + threat.margin).sum()
+                loss = loss + torch.relu(heat[down_index] - lp_c + threat.margin).sum()
+                loss = loss + torch.relu(lp_c + threat.margin - heat[up_index]).sum()
             for f, v in variables.items():
-                if f in zones:
-                    # the threshold stage, relaxed: blob pixels that still differ from the background by
-                    # more than delta_bc keep (or make) a candidate
-                    excess = torch.relu((v.clean + v.delta - bg_t[f]).abs() - (delta_bc - 1.0)) * active[f]
+                if f in goals and goals[f].erase:
+                    # the threshold stage, relaxed: erased blob pixels that still differ from the
+                    # background by more than delta_bc keep (or make) a candidate
+                    excess = torch.relu((v.clean + v.delta - bg_t[f]).abs() - (delta_bc - 1.0)) * erased[f]
                     loss = loss + threat.blob_weight * excess.sum()
             if not loss.requires_grad or float(loss.detach()) == 0.0:
                 break
@@ -550,18 +571,15 @@ def image_attack(
                     np.uint8
                 )
                 images[f] = img
-        records, end_front = _run(warm, images, frames, config=config, models=models)
+        records, end_front = _run(warm, images, span, config=config, models=models)
     assert best is not None
     kept = best[1]
     detections = dict(cache.detections)
     detections.update({f: r.detections for f, r in kept["records"].items()})
     later: list[dict[str, Any]] = []
     if kept["front"] is not None:
-        tail = [
-            f
-            for f in range(frames[-1] + 1, frames[-1] + 1 + config.background.n_frames)
-            if f <= cache.last_frame
-        ]
+        after = range(span[-1] + 1, span[-1] + 1 + config.background.n_frames)
+        tail = [f for f in after if f <= cache.last_frame]
         tail_images = {f: scene.frame(f).image for f in tail}
         tail_records, _ = _run(warm, tail_images, tail, config=config, models=models, front=kept["front"])
         for f, rec in tail_records.items():
@@ -577,11 +595,73 @@ def image_attack(
                 }
             )
             detections[f] = rec.detections
-    track, _ = resume_target(cache, target, detections, from_frame=first, config=config)
+    track, multi_run = resume_target(cache, target, detections, from_frame=first, config=config)
     changed = {f: img for f, img in kept["images"].items() if not np.array_equal(img, clean_images[f])}
     return ImageAttack(
-        changed, kept["changes"], {f: v.box for f, v in variables.items()}, detections, track, rounds, later
+        changed,
+        kept["changes"],
+        {f: v.box for f, v in variables.items()},
+        detections,
+        track,
+        rounds,
+        later,
+        multi_run,
     )
+
+
+def _strategies(
+    strategy: str | Strategy | Mapping[int, str | Strategy], frames: Sequence[int]
+) -> dict[int, str | Strategy]:
+    """Frame -> ``"miss"`` (the image model's own rule) or the window-model strategy to carry over."""
+    per_frame = strategy if isinstance(strategy, Mapping) else {f: strategy for f in frames}
+    missing = sorted(set(frames) - set(per_frame))
+    if missing:
+        raise ValueError(f"image_attack: no strategy for attacked frame(s) {missing}")
+    out: dict[int, str | Strategy] = {}
+    for f in frames:
+        s = per_frame[f]
+        if isinstance(s, str):
+            if s not in STRATEGIES:
+                raise ValueError(
+                    f"unknown strategy {s!r} for the image model; choose {one_of(STRATEGIES)} (hijack: "
+                    "pass the Strategy built with its neighbour's path)"
+                )
+            s = s if s == "miss" else make_strategy(s)
+        out[f] = s
+    return out
+
+
+def _round_goals(
+    plans: Mapping[int, str | Strategy],
+    cache: ReplayCache,
+    target: int,
+    clean_records: Mapping[int, FrameRecord],
+    records: Mapping[int, FrameRecord],
+    steps: Mapping[int, TrackStep],
+    *,
+    first: int,
+    config: Config,
+) -> dict[int, _FrameGoals]:
+    """Each attacked frame's goals for the round (frames the tracker no longer reaches have none).
+
+    A window-model strategy chooses on the frame's clean record and the tracker's step there with the
+    frames before it attacked (the current records) and the frame itself clean, as under the window
+    model; the image model's ``miss`` on the current track's zone."""
+    out: dict[int, _FrameGoals] = {}
+    for f, plan in plans.items():
+        if plan == "miss":
+            if f in steps:
+                centre, radius = _zone(steps[f], config)
+                out[f] = miss_goals(records[f], centre, radius, config=config)
+            continue
+        dets = dict(cache.detections)
+        dets.update({g: r.detections for g, r in records.items() if g < f})
+        before, _ = resume_target(cache, target, dets, from_frame=first, config=config)
+        at = [st for st in before.steps if st.frame == f]
+        if at:
+            assert not isinstance(plan, str)
+            out[f] = strategy_goals(plan, clean_records[f], at[0], records[f], config=config)
+    return out
 
 
 def _changes(
@@ -624,32 +704,30 @@ def run_image_test(
     thresholds: Sequence[float],
     distance: str,
     same_location_px: float | None = None,
-    strategy: str = "miss",
+    strategy: str | Strategy = "miss",
     attacks_dir: str | Path | None = None,
     warm: WarmStart | None = None,
+    name_with_setting: bool = False,
 ) -> RunRecord:
     """Image-space Test(s, k) on ``target``'s clean track (the record of :func:`wamival.validate.test.
     run_test`, with the pixel norms and the rounds in ``extra``), writing the attack's scene directory
-    ``attacks_dir/<target>_s<s>_k<k>`` when ``attacks_dir`` is given.
+    ``attacks_dir/<target>_s<s>_k<k>`` when ``attacks_dir`` is given (``name_with_setting``: the name
+    ends with the strategy, norm and budget, :func:`~wamival.imagespace.realise.attack_dirname`).
 
     Raises
     ------
     ValueError
-        A strategy other than ``miss``, a bad budget or patch, Test(s, k) outside the track, or a cache
-        of other models (see :func:`warm_start`).
+        An unknown strategy, a bad budget or patch, Test(s, k) outside the track, or a cache of other
+        models (see :func:`warm_start`).
     """
     t0 = time.perf_counter()
-    if strategy != "miss":
-        raise ValueError(
-            f'threat = "image" attacks with the miss strategy only, got {strategy!r}; use '
-            'strategies = ["miss"]'
-        )
+    name = strategy if isinstance(strategy, str) else strategy.name
     if s + k - 1 > cache.steps:
         raise ValueError(
             f"Test(s={s}, k={k}) attacks steps {s}..{s + k - 1} but the tracks have "
             f"{cache.steps} steps; lower s or k"
         )
-    key = RunKey(int(target), int(s), int(k), strategy, norm, float(budget))
+    key = RunKey(int(target), int(s), int(k), name, norm, float(budget))
     same = config.validate.same_location_px if same_location_px is None else same_location_px
     frames = [cache.frame_of_step(step) for step in range(s, s + k)]
     attack = image_attack(
@@ -663,6 +741,7 @@ def run_image_test(
         norm=norm,
         budget=budget,
         warm=warm,
+        strategy=strategy,
     )
     clean = cache.track(target)
     region = next(iter(attack.boxes.values()))
@@ -679,10 +758,18 @@ def run_image_test(
         "rounds": attack.rounds,
         "later_frames": attack.later,
     }
+    if attack.multi_run is not None:
+        from wamival.validate.test import multi_damage
+
+        extra["multi"] = multi_damage(
+            cache, attack.multi_run, target, from_frame=frames[0], same_location_px=same
+        )
     if attacks_dir is not None:
         from wamival.imagespace.realise import attack_dirname, write_attack_scene
 
-        directory = Path(attacks_dir) / attack_dirname(target, s, k)
+        directory = Path(attacks_dir) / attack_dirname(
+            target, s, k, (name, norm, budget) if name_with_setting else None
+        )
         write_attack_scene(
             scene,
             directory,

@@ -1,11 +1,12 @@
 """Realisability: every image-space attack written as a scene directory the plain detector reproduces.
 
-:func:`write_attack_scene` writes ``OUT/attacks/<target>_s<s>_k<k>/``, a complete scene directory
-(:mod:`wamival.scene.directory` layout) holding frames 1 .. the track's last frame: the attacked ones
-as written PNGs, the clean ones as hard links to the scene's own files (copies when linking is not
-possible), with ``scene.json``, ``ground_truth.csv`` and ``homographies.csv`` cut to those frames,
-``attacked_track.csv`` (the attacked track the campaign measured, in the ``wamival track`` format,
-columns ``frame,x,y,...``) and ``reproduce.sh``, the two plain commands that reproduce it::
+:func:`write_attack_scene` writes ``OUT/attacks/<target>_s<s>_k<k>/`` (with several strategies,
+norms or budgets in the grid the name ends with the run's, :func:`attack_dirname`), a complete scene
+directory (:mod:`wamival.scene.directory` layout) holding frames 1 .. the track's last frame: the
+attacked ones as written PNGs, the clean ones as hard links to the scene's own files (copies when
+linking is not possible), with ``scene.json``, ``ground_truth.csv`` and ``homographies.csv`` cut to
+those frames, ``attacked_track.csv`` (the attacked track the campaign measured, in the ``wamival
+track`` format, columns ``frame,x,y,...``) and ``reproduce.sh``, the two plain commands that reproduce it::
 
     wamival detect DIR --out DIR/detections.csv
     wamival track DIR --target-id T --frame F --steps N --detections DIR/detections.csv --out track.csv
@@ -39,9 +40,19 @@ ATTACKED_TRACK = "attacked_track.csv"
 _SECTIONS = ("registration", "background", "candidates", "cnn", "refine", "track")
 
 
-def attack_dirname(target: int, s: int, k: int) -> str:
-    """``<target>_s<s>_k<k>``: the directory of one run under ``OUT/attacks``."""
-    return f"{int(target)}_s{int(s)}_k{int(k)}"
+def attack_dirname(target: int, s: int, k: int, setting: tuple[str, str, float] | None = None) -> str:
+    """``<target>_s<s>_k<k>``: the directory of one run under ``OUT/attacks``; with ``setting`` =
+    (strategy, norm, budget), for campaigns whose grid has several, ``<target>_s<s>_k<k>_<strategy>_
+    <norm>_<budget>``.
+
+    >>> attack_dirname(560, 9, 2), attack_dirname(560, 9, 2, ("decoy", "linf", 25.5))
+    ('560_s9_k2', '560_s9_k2_decoy_linf_25.5')
+    """
+    name = f"{int(target)}_s{int(s)}_k{int(k)}"
+    if setting is not None:
+        strategy, norm, budget = setting
+        name += f"_{strategy}_{norm}_{float(budget):g}"
+    return name
 
 
 def config_overrides(config: Config) -> list[str]:
@@ -161,11 +172,14 @@ def write_attack_scene(
 def reproduce_track(directory: str | os.PathLike[str], *, config: Config, models: Any) -> Track:
     """The plain detector over every frame of an attack directory, then the tracker from its start frame
     (as ``wamival detect`` + ``wamival track`` do; ``cnn.threads`` of ``config`` is set first, as the
-    command line does)."""
+    command line does). With ``track.tracker = "multi"`` the multi-target tracker runs from frame 1 and
+    the track is the one holding the target's start point on the start frame, as ``wamival track
+    --tracker multi`` follows it."""
     import torch
 
     from wamival.detect.pipeline import detect_scene
     from wamival.scene.directory import open_scene
+    from wamival.track.multi import run_multi_tracker
     from wamival.track.tracker import run_tracker, start_from_truth
 
     if config.cnn.threads:
@@ -174,12 +188,15 @@ def reproduce_track(directory: str | os.PathLike[str], *, config: Config, models
     attack = scene.metadata()["attack"]
     start, target = int(attack["start_frame"]), int(attack["target"])
     records = detect_scene(scene, config=config, models=models, progress=False)
+    detections = [r.detections for r in records]
     start_xy = start_from_truth({start: scene.frame(start).truth}, target, start)
+    t = config.track
+    if t.tracker == "multi":
+        result = run_multi_tracker(detections, config=t, last_frame=min(len(scene), start + t.max_steps - 1))
+        holder = result.holder(start_xy, start, max_distance=t.hold_distance_px)
+        if holder is None:
+            raise ValueError(f"{directory}: no multi-target track holds target {target} on frame {start}")
+        return result.track(holder, from_frame=start, max_steps=t.max_steps, target_id=target)
     return run_tracker(
-        [r.detections for r in records],
-        start_xy=start_xy,
-        start_frame=start,
-        config=config.track,
-        frame_shape=scene.shape,
-        target_id=target,
+        detections, start_xy=start_xy, start_frame=start, config=t, frame_shape=scene.shape, target_id=target
     )

@@ -117,11 +117,13 @@ class ImageThreat:
         return cls(**table)
 
 
-def check_patch_fits(threat: ImageThreat, shape: tuple[int, int], *, where: str = "campaign") -> None:
+def check_patch_fits(
+    threat: ImageThreat, shape: tuple[int, int], *, where: str = "campaign", key: str = "image.patch_px"
+) -> None:
     """Raise ``ValueError`` when the patch of ``threat`` is larger than frames of ``shape`` (H, W)."""
     if threat.region in ("patch", "road") and threat.patch_px > min(shape):
         raise ValueError(
-            f"{where}: image.patch_px = {threat.patch_px} is larger than the frames "
-            f"({shape[1]}x{shape[0]} px); use a patch of at most {min(shape)} px or region = "
-            '"frame"'
+            f"{where}: {key} = {threat.patch_px} is larger than the frames "
+            f"({shape[1]}x{shape[0]} px); use a patch of at most {min(shape)} px"
+            + (' or region = "frame"' if key == "image.patch_px" else "")
         )

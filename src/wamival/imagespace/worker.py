@@ -41,6 +41,7 @@ class ImageWorker:
     scene: Any
     threat: ImageThreat
     attacks_dir: str
+    names_with_setting: bool = False
     warm: OrderedDict = field(default_factory=OrderedDict)
 
     def warm_start(self, worker: Any, frame: int):  # -> WarmStart
@@ -78,6 +79,7 @@ class ImageWorker:
             strategy=k.strategy,
             attacks_dir=self.attacks_dir,
             warm=warm,
+            name_with_setting=self.names_with_setting,
         )
 
 
@@ -90,4 +92,9 @@ def load_image_worker(spec: Any, cache: Any) -> ImageWorker:
     threads = cache_threads(cache.directory)
     if threads is not None:
         torch.set_num_threads(threads)
-    return ImageWorker(open_scene(spec.scene), ImageThreat(**spec.image), str(spec.attacks_dir))
+    return ImageWorker(
+        open_scene(spec.scene),
+        ImageThreat(**spec.image),
+        str(spec.attacks_dir),
+        spec.attack_names_with_setting,
+    )

@@ -92,6 +92,16 @@ def register(subparsers: Any) -> None:
         help=f"{vocab.one_of(vocab.SEARCH_METHODS)} (default beam)",
     )
     p.add_argument("--beam-width", type=int, default=4, metavar="B", help="beam width (default 4)")
+    p.add_argument(
+        "--threat",
+        choices=("window", "image"),
+        default="window",
+        help="window (the paper's: each CNN window on its own) or image: the attacked frames' pixels, "
+        "--epsilon then in grey levels (pixels under l0), default 255 x validate.attack_budget; the "
+        "reported schedule is written as DIR/attack, a scene directory the plain detector reproduces",
+    )
+    p.add_argument("--patch-px", type=integer(low=3), metavar="N", help="image: the attacker's square patch "
+                   "around the target, in pixels (default 64)")
     p.add_argument("--models", metavar="DIR|MODULE:FUNCTION", help="trained CNNs (default: the package's)")
     p.add_argument(
         "--cache",
@@ -118,6 +128,10 @@ def run(args: argparse.Namespace, config: Config) -> int:
     v = config.validate
     steps = v.steps if args.steps is None else args.steps
     budget = v.attack_budget if args.epsilon is None else args.epsilon
+    if args.threat == "image":
+        from wamival.imagespace.search import image_budget
+
+        image_budget(args.norm or v.norm, args.epsilon, v.attack_budget)
     spec = SearchSpec(
         target=args.target_id,
         threshold=v.threshold if args.threshold is None else args.threshold,
@@ -130,7 +144,7 @@ def run(args: argparse.Namespace, config: Config) -> int:
         neighbour=args.neighbour,
         distance=args.distance or v.distance,
     )
-    check_spec(spec, track_steps=steps, attack_budget=budget)
+    check_spec(spec, track_steps=steps, attack_budget=budget if args.threat == "window" else 1.0)
     out = Path(args.out)
     plan = OutputPlan("wamival search", force=args.force, inputs=[args.scene])
     plan.directory(out)
@@ -139,6 +153,10 @@ def run(args: argparse.Namespace, config: Config) -> int:
     from wamival.scene.directory import open_scene
 
     scene = open_scene(args.scene)
+    if args.threat == "image":
+        from wamival.imagespace.search import check_search_patch
+
+        check_search_patch(args.patch_px, scene.shape)
     last = args.start_frame + steps - 1
     if last > len(scene):
         raise ValueError(
@@ -157,7 +175,7 @@ def run(args: argparse.Namespace, config: Config) -> int:
             threshold=spec.threshold,
             distance=spec.distance,
             norm=args.norm or v.norm,
-            attack_budget=budget,
+            attack_budget=budget if args.threat == "window" else v.attack_budget,
         ),
         track=dataclasses.replace(config.track, max_steps=steps),
     )
@@ -195,7 +213,15 @@ def _search_into(
             replace=args.cache is None,
         )
         t1 = time.perf_counter()
-        result, evaluator = search_target(cache, spec, adversary=adversary, neighbour_xy=path)
+        image: dict[str, Any] = {}
+        if args.threat == "image":
+            from wamival.imagespace.search import search_image
+
+            result, evaluator, image = search_image(cache, scene, spec, config=config, models=models,
+                                                    epsilon=args.epsilon, patch_px=args.patch_px,
+                                                    neighbour_xy=path, out=(tmp, out))
+        else:
+            result, evaluator = search_target(cache, spec, adversary=adversary, neighbour_xy=path)
         provenance = {
             "scene": str(Path(args.scene).resolve()),
             "models": args.models,
@@ -203,6 +229,7 @@ def _search_into(
             "inputs": scene_digests(args.scene),
             "config": config.to_dict(),
             "clean_run_s": t1 - t0,
+            **image,
         }
         document = result_document(result, evaluator, spec, neighbour=neighbour, provenance=provenance)
         write_json_atomic(tmp / SEARCH_FILE, document)

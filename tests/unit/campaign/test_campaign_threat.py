@@ -39,14 +39,22 @@ def test_image_threat_takes_grey_level_budgets_and_its_table() -> None:
     ).norms == ("l0",)
 
 
+def test_image_campaigns_take_every_strategy_and_both_trackers() -> None:
+    c = CampaignConfig.from_dict(
+        {**BASE, "threat": "image", "attack_budgets": [25.0], "strategies": ["miss", "decoy", "shift"],
+         "trackers": ["paper", "multi"]}
+    )
+    assert (c.strategies, c.trackers) == (("miss", "decoy", "shift"), ("paper", "multi"))
+
+
 @pytest.mark.parametrize(
     "extra, match",
     [
         ({"attack_budgets": [0]}, r"attack_budgets = 0 with threat = \"image\" is in grey levels"),
         ({"attack_budgets": [300]}, r"must be in \(0, 255\]"),
         ({"norms": ["l0"], "attack_budgets": [0.5]}, "an integer from 1 to 255"),
-        ({"strategies": ["decoy"]}, r"strategies must be \[\"miss\"\] with threat = \"image\""),
-        ({"trackers": ["multi"]}, r"trackers must be \[\"paper\"\]"),
+        ({"strategies": ["hijack"]}, "validate.strategy must be miss, decoy or shift, got 'hijack'"),
+        ({"certify": True}, r"certify must be false with threat = \"image\""),
         ({"image": {"patch_px": 1}}, "image.patch_px must be an integer >= 3"),
         ({"image": "big"}, "image must be a table"),
     ],
