@@ -40,9 +40,7 @@ def _meets(reqs, values: dict[str, np.ndarray]) -> np.ndarray:
     ("nc", {"threshold": 0.0}), ("nc", {"threshold": 0.3}),
     ("ss", {}), ("ds", {}), ("sv", {}), ("dv", {}),
     ("kmnc", {"k": 3}), ("nbc", {}), ("snac", {}),
-    pytest.param("topk", {"top": 1}, marks=pytest.mark.xfail(
-        strict=True, reason="known defect: top-k's requirement bounds the unit by the reference's other "
-                            "units, which move with the input, so meeting it does not imply the condition")),
+    ("topk", {"top": 1}), ("topk", {"top": 2}),
 ])
 def test_meeting_the_requirements_meets_the_condition(tiny_mlp, name: str, kwargs: dict) -> None:
     wrapper = ModelWrapper(tiny_mlp, input_shape=(2,), input_range=(-1.0, 1.0))
@@ -229,11 +227,13 @@ def test_deepgauge_requirements_by_definition() -> None:
     topk = DeepGauge(w, "topk", prof, top=1)
     assert topk.requirements(topk.condition("topk:0:0")) == "top-k needs the reference activations"
     ref = w.activations(torch.tensor([[0.75, 0.25]]))
-    (req,) = topk.requirements(topk.condition("topk:0:1"), ref)
+    req, keep = topk.requirements(topk.condition("topk:0:1"), ref)
     assert req.units.tolist() == [1] and _bounds(req) == [(0.75, np.inf)]  # above unit 0 at the reference
+    # ... and unit 0, which moves with the input too, kept at or below that value (it is there already)
+    assert keep.units.tolist() == [0] and _bounds(keep) == [(-np.inf, 0.75)] and keep.lazy
     # top = 1 and a layer of two units: one other unit, which is exactly ``top`` of them (not fewer)
-    (req,) = topk.requirements(topk.condition("topk:2:0"), ref)
-    assert _bounds(req) == [(0.25, np.inf)]
+    req, keep = topk.requirements(topk.condition("topk:2:0"), ref)
+    assert _bounds(req) == [(0.25, np.inf)] and keep.units.tolist() == [1]
     assert DeepGauge(w, "topk", prof, top=2).requirements(topk.condition("topk:2:0"), ref) == (
         "the layer has no more than k units: always covered")
     wide = DeepGauge(_identity_net([[1.0, 0.0], [0.0, 1.0]], [0.0, 0.0]), "topk", Profile(

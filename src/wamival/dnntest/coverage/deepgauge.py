@@ -152,8 +152,15 @@ class DeepGauge(Criterion):
             if reference is None:
                 return "top-k needs the reference activations"
             v = to_numpy(self.values(reference, cond.layer))[0]
-            others = np.delete(v, cond.unit)
+            others = np.delete(np.arange(v.size), cond.unit)
             if others.size < self.top:
                 return "the layer has no more than k units: always covered"
-            bounds = (float(np.sort(others)[-self.top]), np.inf)
+            # the other units move with the input too: the unit above c, the reference's top-th largest
+            # other value, and every other unit but the top - 1 largest kept at or below c, puts at most
+            # top - 1 units ahead of it
+            below = others[np.argsort(v[others], kind="stable")][: others.size - self.top + 1]
+            c = float(v[below[-1]])
+            n = below.size
+            return [Requirement(cond.layer, np.array([cond.unit]), np.array([c]), np.array([np.inf])),
+                    Requirement(cond.layer, below, np.full(n, -np.inf), np.full(n, c), lazy=True)]
         return [Requirement(cond.layer, np.array([cond.unit]), np.array([bounds[0]]), np.array([bounds[1]]))]
