@@ -22,6 +22,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from _search_setup import search_bench  # noqa: E402
 from _timing import Timing, ratio, timed  # noqa: E402
 
 
@@ -42,42 +43,18 @@ def main() -> int:
     p.add_argument("--cache", default="/tmp/wamival_bench_search_cache")
     args = p.parse_args()
 
-    import dataclasses
-
     import torch
 
     from wamival import __version__
-    from wamival.campaign.campaign import replay_cache
-    from wamival.config import Config
-    from wamival.detect.models import load_default_models
-    from wamival.scene.directory import open_scene
     from wamival.search.target import SearchSpec, parse_strategies, search_target
     from wamival.validate.adversary import Adversary, make_strategy
     from wamival.validate.test import run_test
 
     lo, hi = (int(v) for v in args.starts.split("-"))
     k_max = args.max_frames
-    config = Config()
-    config = dataclasses.replace(
-        config,
-        validate=dataclasses.replace(config.validate, steps=args.steps),
-        track=dataclasses.replace(config.track, max_steps=args.steps),
-    )
-    models = load_default_models()
-    scene = open_scene(args.scene)
-    start = scene.frame(args.start_frame).truth.position_of(args.target)
-    t0 = time.perf_counter()
-    cache = replay_cache(
-        scene,
-        args.scene,
-        Path(args.cache),
-        config=config,
-        models=models,
-        start_frame=args.start_frame,
-        steps=args.steps,
-        start_points={args.target: start},
-    )
-    print(f"replay cache ready in {time.perf_counter() - t0:.1f} s (built once, not timed)")
+    bench = search_bench(args.scene, args.cache, start_frame=args.start_frame, steps=args.steps,
+                         targets=[args.target])
+    config, models, cache = bench.config, bench.models, bench.cache
     strategies = parse_strategies(args.strategies)
     spec = SearchSpec(
         args.target,

@@ -25,6 +25,10 @@ import sys
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _search_setup import search_bench  # noqa: E402
+
 
 def _rounded(values: dict) -> dict:
     return {m: None if v is None else round(v, 1) for m, v in values.items()}
@@ -46,52 +50,16 @@ def main() -> int:
     p.add_argument("--cache", default="/tmp/wamival_bench_search_exhaustive_cache")
     args = p.parse_args()
 
-    import dataclasses
-
     from wamival import __version__
-    from wamival.campaign.campaign import replay_cache
-    from wamival.campaign.campaign_config import CampaignConfig, resolve_targets
-    from wamival.config import Config
-    from wamival.detect.models import load_default_models
-    from wamival.scene.directory import open_scene
     from wamival.search.methods import run_search, schedule_count
     from wamival.search.schedule import PerturbationCache, ScheduleEvaluator
     from wamival.search.target import parse_strategies
     from wamival.validate.adversary import Adversary, make_strategy
 
-    config = Config()
-    config = dataclasses.replace(
-        config,
-        validate=dataclasses.replace(config.validate, steps=args.steps),
-        track=dataclasses.replace(config.track, max_steps=args.steps),
-    )
-    models = load_default_models()
-    scene = open_scene(args.scene)
-    frames = range(args.start_frame, args.start_frame + args.steps)
-    truths = {f: scene.frame(f).truth for f in frames}
-    campaign = CampaignConfig.from_dict(
-        {
-            "scene": args.scene,
-            "targets": args.targets,
-            "seed": args.seed,
-            "start_frame": args.start_frame,
-            "steps": args.steps,
-        }
-    )
-    targets = resolve_targets(campaign, truths)
-    points = {t: truths[args.start_frame].position_of(t) for t in targets}
-    t0 = time.perf_counter()
-    cache = replay_cache(
-        scene,
-        args.scene,
-        Path(args.cache),
-        config=config,
-        models=models,
-        start_frame=args.start_frame,
-        steps=args.steps,
-        start_points=points,
-    )
-    print(f"replay cache of {len(targets)} targets {list(targets)} ready in {time.perf_counter() - t0:.1f} s")
+    bench = search_bench(args.scene, args.cache, start_frame=args.start_frame, steps=args.steps,
+                         sample={"targets": args.targets, "seed": args.seed})
+    config, models, cache = bench.config, bench.models, bench.cache
+    targets = bench.targets
     strategies = parse_strategies(args.strategies)
     steps = list(range(args.first_step, args.first_step + args.horizon))
     thresholds = [float(v) for v in args.thresholds.split(",")]
