@@ -44,9 +44,14 @@ def _print(label: str, records: list, wall: float, detail: str) -> None:
     reasons = collections.Counter(
         r.extra["certify"]["reason"].split(":")[0] for r in records if r.verdicts[0] == "unknown")
     decided = counts["violated"] + counts["certified"]
+    # runs violated by a real attack of the realiser, not by their own (route: worst path or search)
+    moved = collections.Counter(
+        r.extra["certify"]["realised"]["route"] for r in records
+        if r.verdicts[0] == "violated" and not r.violated[0])
     print(f"{label}: {n} runs, violated {100 * counts['violated'] / n:.1f} %, certified "
           f"{100 * counts['certified'] / n:.1f} %, unknown {100 * counts['unknown'] / n:.1f} %: decided "
-          f"{100 * decided / n:.1f} %; unknown because {dict(reasons)}; {wall:.0f} s wall "
+          f"{100 * decided / n:.1f} %; violated by the realiser's attack (not the run's own), by route: "
+          f"{dict(moved)}; unknown because {dict(reasons)}; {wall:.0f} s wall "
           f"({wall / max(n, 1):.1f} s per run{detail})", flush=True)
 
 
@@ -63,7 +68,8 @@ def from_store(args: argparse.Namespace) -> None:
     base = CampaignConfig.from_toml(args.demo / "campaign.toml")
     config = campaign_run_config(Config(), base)
     cache = ReplayCache.load(args.demo / "campaign" / "cache", config=config)
-    certifier = RunCertifier(cache, WindowCertifier(load_default_models(), config), config, radii=args.radii)
+    certifier = RunCertifier(cache, WindowCertifier(load_default_models(), config), config, radii=args.radii,
+                             realise=not args.no_realise)
     with load_store(args.from_store) as store:
         records = [r for r in store.records() if r.ok]
     targets = sorted({r.key.target for r in records})[: args.targets or None]
@@ -133,6 +139,8 @@ def main() -> None:
     parser.add_argument("--from-store", type=Path, default=None, help="certify this store's runs")
     parser.add_argument("--radii", action="store_true", help="with --from-store: the window radii too")
     parser.add_argument("--direct", action="store_true", help="run the runs without the campaign")
+    parser.add_argument("--no-realise", action="store_true",
+                        help="with --from-store: no real attacks on the undecided runs (the baseline)")
     args = parser.parse_args()
     if args.direct:
         direct(args)

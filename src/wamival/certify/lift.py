@@ -43,7 +43,8 @@ from wamival.config import TrackConfig
 from wamival.track.kalman import carry_state, constant_velocity_model, measurement_model
 from wamival.types import FrameDetections, Track
 
-__all__ = ["LiftResult", "PossibleDetection", "clean_possibilities", "distance_bound", "worst_distance"]
+__all__ = ["Choice", "LiftResult", "PossibleDetection", "clean_possibilities", "distance_bound",
+           "worst_distance"]
 
 #: Pixels added to the deviation at every step, and to every gate decision's margin (as Mahalanobis
 #: distance): the nominal state here and the tracker's own differ by float rounding (~1e-12 px).
@@ -54,19 +55,49 @@ FLOAT_SLACK_PX = 1e-6
 class PossibleDetection:
     """A detection that may exist on an attacked frame, anywhere in the box ``centre +- half``.
 
-    ``certain``: some detection lies in the box in every outcome of the attack.
+    ``certain``: some detection lies in the box in every outcome of the attack. Where it comes from:
+    ``kind`` ``"detection"`` (clean detection ``index`` of the frame), ``"candidate"`` (candidate
+    ``index`` as a direct detection) or ``"lp"`` (a peak of N_lp window ``index`` near candidate
+    ``member``).
     """
 
     centre: np.ndarray
     half: np.ndarray
     certain: bool
-    label: str
+    kind: str
+    index: int
+    member: int = -1
+
+    @property
+    def label(self) -> str:
+        if self.kind == "lp":
+            return f"N_lp window {self.index} near candidate {self.member}"
+        return f"{self.kind} {self.index}"
+
+
+@dataclass(frozen=True)
+class Choice:
+    """What a path of the enumeration takes at one frame: ``kind`` ``"coast"`` or the kind of the
+    :class:`PossibleDetection` taken (its ``index``, ``member``), and where (``xy``: the location the
+    update used, the centre of the part of the detection's box the gate accepts; None when coasting)."""
+
+    frame: int
+    kind: str
+    index: int = -1
+    member: int = -1
+    xy: tuple[float, float] | None = None
+
+    def __str__(self) -> str:
+        if self.kind == "coast":
+            return f"frame {self.frame}: coast"
+        d = PossibleDetection(np.zeros(2), np.zeros(2), False, self.kind, self.index, self.member)
+        return f"frame {self.frame}: {d.label}"
 
 
 def clean_possibilities(detections: FrameDetections) -> list[PossibleDetection]:
     """A frame's clean detections: certain, exact."""
     zero = np.zeros(2)
-    return [PossibleDetection(np.array([d.x, d.y], np.float64), zero, True, f"detection {i}")
+    return [PossibleDetection(np.array([d.x, d.y], np.float64), zero, True, "detection", i)
             for i, d in enumerate(detections.detections)]
 
 
@@ -84,15 +115,21 @@ class LiftResult:
         Paths enumerated.
     reason : str
         Why not certified (``""`` when certified).
-    worst : tuple of str
-        The choices along the worst path enumerated, one per attacked or branching step.
+    choices : tuple of Choice
+        The choices along the worst path enumerated (the first above E when not certified), one per
+        attacked or branching step.
     """
 
     certified: bool
     bound: float
     paths: int
     reason: str
-    worst: tuple[str, ...] = ()
+    choices: tuple[Choice, ...] = ()
+
+    @property
+    def worst(self) -> tuple[str, ...]:
+        """The worst path's choices as words."""
+        return tuple(str(c) for c in self.choices)
 
 
 def distance_bound(original: np.ndarray, nominal: np.ndarray, deviation: np.ndarray, *, distance: str,
@@ -165,7 +202,7 @@ class _Branch:
     g: np.ndarray
     xy: list[np.ndarray]
     dev: list[float]
-    choices: tuple[str, ...]
+    choices: tuple[Choice, ...]
 
 
 def worst_distance(
@@ -225,8 +262,8 @@ def worst_distance(
             if bound > worst:
                 worst, worst_choices = bound, branch.choices
             if bound > threshold:
-                return LiftResult(False, bound, paths, f"a path exceeds E: {' | '.join(branch.choices)}",
-                                  branch.choices)
+                words = " | ".join(str(c) for c in branch.choices)
+                return LiftResult(False, bound, paths, f"a path exceeds E: {words}", branch.choices)
             if paths >= max_branches:
                 return LiftResult(False, worst, paths, f"more than {max_branches} paths", worst_choices)
             continue
@@ -258,7 +295,7 @@ def worst_distance(
         children = []
         if nearest_certain > config.gate:
             children.append(_Branch(mean, cov, g, branch.xy + [mean[:2]], branch.dev + [dev],
-                                    branch.choices + ((f"frame {frame}: coast",) if dets else ())))
+                                    branch.choices + ((Choice(frame, "coast"),) if dets else ())))
         gain = cov @ h_mat.T @ s_inv
         a = np.eye(4) - gain @ h_mat
         new_cov = a @ cov @ a.T + gain @ r_mat @ gain.T
@@ -277,7 +314,8 @@ def worst_distance(
                 new_g = np.hstack([new_g, (gain * half)[:, half > 0]])
             children.append(_Branch(new_mean, new_cov, new_g, branch.xy + [new_mean[:2]],
                                     branch.dev + [_dev(new_g)],
-                                    branch.choices + ((f"frame {frame}: {d.label}",) if len(dets) > 1
-                                                      or not d.certain else ())))
+                                    branch.choices + ((Choice(frame, d.kind, d.index, d.member,
+                                                              (float(z[0]), float(z[1]))),)
+                                                       if len(dets) > 1 or not d.certain else ())))
         stack.extend((child, i + 1) for child in children)
     return LiftResult(True, worst, paths, "", worst_choices)

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from wamival.certify.lift import LiftResult, PossibleDetection, clean_possibilities, worst_distance
+from wamival.certify.realise import Realisation, Realiser
 from wamival.certify.window import DRBound, LPBound, WindowCertifier, budget_levels
 from wamival.config import Config
 from wamival.types import FrameRecord
@@ -57,12 +58,16 @@ class RunCertifier:
         Paths the enumeration may take per run (more: unknown).
     radii : bool
         Also compute the certified radius of each window the run's attack targeted (the report's).
+    realise : bool
+        Attack the frames of a run left unknown by the worst path of the enumeration and a schedule
+        search (:mod:`wamival.certify.realise`); a replayed attack above E makes it violated.
     """
 
     def __init__(self, cache: ReplayCache, certifier: WindowCertifier, config: Config, *,
-                 max_branches: int = 20000, radii: bool = True) -> None:
+                 max_branches: int = 20000, radii: bool = True, realise: bool = True) -> None:
         self.cache, self.certifier, self.config = cache, certifier, config
         self.max_branches, self.radii = max_branches, radii
+        self.realiser = Realiser(cache, certifier.models, config) if realise else None
         self._records: dict[int, FrameRecord] = {}
         self._dr: dict[tuple[int, int, int], DRBound] = {}
         self._lp: dict[tuple[int, int, int], LPBound] = {}
@@ -125,7 +130,7 @@ class RunCertifier:
             if sure and not (bbox[i, 2] > cfg.large_blob_px or bbox[i, 3] > cfg.large_blob_px):
                 close = np.flatnonzero(np.hypot(*(xy - xy[i]).T) <= cfg.near_distance_px)
                 certain = all(j == i or not self.dr_open(frame, int(j), levels)[0] for j in close)
-            out.append(PossibleDetection(xy[i].astype(np.float64), zero, certain, f"candidate {int(i)}"))
+            out.append(PossibleDetection(xy[i].astype(np.float64), zero, certain, "candidate", int(i)))
         size, side = self.config.cnn.lp_window, self.config.cnn.lp_output
         cell = size / side
         for w, (origin, members) in enumerate(zip(rec.lp.origins, rec.lp.members, strict=False)):
@@ -149,8 +154,7 @@ class RunCertifier:
                 lo = np.maximum(peak_lo, np.array([x0, y0]) - cfg.peak_margin_px)
                 hi = np.minimum(peak_hi, np.array([x0 + bw - 1, y0 + bh - 1]) + cfg.peak_margin_px)
                 if np.all(lo <= hi):
-                    out.append(PossibleDetection((lo + hi) / 2, (hi - lo) / 2, False,
-                                                 f"N_lp window {w} near candidate {m}"))
+                    out.append(PossibleDetection((lo + hi) / 2, (hi - lo) / 2, False, "lp", w, m))
         return out
 
     # -- one run --------------------------------------------------------------------------------
@@ -189,15 +193,22 @@ class RunCertifier:
             result = LiftResult(False, np.inf, 0, "the multi-target tracker is not enumerated")
         else:
             result = self.lift(record, max(record.thresholds, default=0.0))
-        verdicts = []
         measured = record.distances.value(record.distance) if record.distances is not None else 0.0
-        for threshold, violated in zip(record.thresholds, record.violated, strict=True):
-            proved = result.reason == "" and result.bound <= threshold  # complete, worst path within E
-            if violated and proved:
+        proved = [result.reason == "" and result.bound <= t for t in record.thresholds]  # worst path <= E
+        open_ = [t for t, v, p in zip(record.thresholds, record.violated, proved, strict=True)
+                 if not (v or p)]
+        realised = self._realise(record, result, max(open_)) if open_ else None
+        if realised is not None:
+            measured = max(measured, realised.value)
+            notes["realised"] = realised.to_dict()
+        verdicts = []
+        for threshold, violated, sure in zip(record.thresholds, record.violated, proved, strict=True):
+            violated = violated or (realised is not None and realised.value > threshold)
+            if violated and sure:
                 raise RuntimeError(f"{record.key.label()}: an attack reached distance {measured:g} > E = "
                                    f"{threshold:g} although every path was bounded by {result.bound:g}; "
                                    "the certification is unsound here, report it")
-            verdicts.append("violated" if violated else "certified" if proved else "unknown")
+            verdicts.append("violated" if violated else "certified" if sure else "unknown")
         why = self.certifier.boundable()
         if why:
             notes["unbounded_networks"] = why
@@ -207,6 +218,18 @@ class RunCertifier:
                      seconds=time.perf_counter() - t0)
         extra = {**record.extra, "certify": notes}
         return dataclasses.replace(record, verdicts=tuple(verdicts), extra=extra)
+
+    def _realise(self, record: RunRecord, result: LiftResult, threshold: float) -> Realisation | None:
+        """A real attack on the run's frames above ``threshold``, or the strongest found (None: none
+        tried or nothing perturbed); see :mod:`wamival.certify.realise`."""
+        key = record.key
+        if self.realiser is None or self.cache.multi is not None or self.levels(key) == 0:
+            return None
+        frames = {self.cache.frame_of_step(st) for st in range(key.s, key.s + key.k)}
+        return self.realiser.realise(
+            target=key.target, steps=range(key.s, key.s + key.k), norm=key.norm,
+            attack_budget=key.attack_budget, choices=[c for c in result.choices if c.frame in frames],
+            threshold=threshold, distance=record.distance, same_location_px=record.distances.same_location_px)
 
     def _radii(self, record: RunRecord) -> list[dict[str, Any]]:
         """Certified radius of every window the run's attack targeted, beside the attack found."""
