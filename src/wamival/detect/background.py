@@ -19,10 +19,11 @@ Data layout (chosen for speed, measured in ``bench/detect_throughput.py``):
 - Border strips (issue 9 item 6): a moving camera leaves strips along the frame edges that only some
   of the L previous frames saw. There the background is the median of the frames that did see the
   pixel (the same uint8 rule: the middle value, or the two middle values averaged and rounded down),
-  when at least ``background.min_frames`` of them did; those pixels are valid too. Only the tiles of
-  ``BORDER_TILE`` px that hold a pixel outside the all-frames region are visited, and coverage there
-  is exact per pixel (the pixel mapped back into each older frame lies inside it, one pixel in). In
-  those strips each aligned frame is filled with the background where it saw nothing, so the CNN
+  when at least ``background.min_frames`` of them did; those pixels are valid too. Only the pixels
+  outside the all-frames region are visited, in chunks of ``BORDER_CHUNK``, and coverage there is
+  exact per pixel (the pixel mapped back into each older frame lies inside it, one pixel in), found
+  per row as one run of columns (:func:`seen_columns`). The median there uses the same selection
+  network as the full frame, on stacks whose unseen entries are set to 0 or 255. In those strips each aligned frame is filled with the background where it saw nothing, so the CNN
   windows there show a still scene in the previous channels rather than black.
 - Light changes: after the median, the background's local mean is matched to the current frame's on
   a coarse grid of ``background.illumination_cell`` px cells (masked to valid pixels), upsampled
@@ -47,13 +48,14 @@ from wamival.config import BackgroundConfig
 from wamival.geometry import check_homography, normalise_homography
 
 __all__ = [
-    "BORDER_TILE",
+    "BORDER_CHUNK",
     "BackgroundModel",
     "BackgroundResult",
     "border_median",
     "footprint_mask",
     "match_illumination",
     "median_uint8",
+    "seen_columns",
 ]
 
 
@@ -114,21 +116,93 @@ def median_uint8(stack: np.ndarray) -> np.ndarray:
     return ((part[(n - 1) // 2].astype(np.uint16) + upper) >> 1).astype(np.uint8)
 
 
-BORDER_TILE = 256
+BORDER_CHUNK = 1 << 20
+
+
+def _seen(older_from_cur: np.ndarray, x: np.ndarray, y: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Whether pixels (x, y) of the current frame map one pixel or more inside the older frame."""
+    h, w = shape
+    g = older_from_cur
+    q0 = g[0, 0] * x + g[0, 1] * y + g[0, 2]
+    q1 = g[1, 0] * x + g[1, 1] * y + g[1, 2]
+    q2 = g[2, 0] * x + g[2, 1] * y + g[2, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sx, sy = q0 / q2, q1 / q2
+    return (q2 > 0) & (sx >= 1) & (sx <= w - 2) & (sy >= 1) & (sy <= h - 2)
+
+
+def seen_columns(older_from_cur: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Per row of the current frame, the run of columns whose pixels an older frame saw.
+
+    A pixel was seen when it maps back one pixel or more inside the older frame (x' in [1, W - 2],
+    y' in [1, H - 2], in front of the camera). Where the homography's denominator is positive each of
+    those bounds is linear in x for a fixed row, so a row's seen pixels are one run of columns. Its
+    ends come in closed form; each is then checked by the per-pixel test (the end seen, the column
+    beyond it not), and a row whose check fails, or that the closed form leaves empty by less than
+    two columns, is decided by the per-pixel test over the whole row (rounding can put a closed-form
+    end that falls on a whole column one column off).
+
+    Parameters
+    ----------
+    older_from_cur : ndarray of shape (3, 3)
+        Maps the current frame into the older one.
+    shape : (H, W)
+
+    Returns
+    -------
+    first, last : ndarray of shape (H,), int64
+        Row y's run is columns ``first[y] .. last[y]``; ``first[y] > last[y]`` where it is empty.
+    """
+    h, w = shape
+    g = np.asarray(older_from_cur, np.float64)
+    ys = np.arange(h, dtype=np.float64)
+    lo, hi = np.full(h, -np.inf), np.full(h, np.inf)
+    never = np.zeros(h, bool)
+    for a, b0, b1 in (g[2], g[0] - g[2], (w - 2) * g[2] - g[0], g[1] - g[2], (h - 2) * g[2] - g[1]):
+        b = b0 * ys + b1  # the bound is a * x + b >= 0
+        if a > 0:
+            lo = np.maximum(lo, -b / a)
+        elif a < 0:
+            hi = np.minimum(hi, -b / a)
+        else:
+            never |= b < 0
+    lo, hi = np.ceil(lo), np.floor(hi)
+    empty = never | (lo > hi + 2) | (lo > w + 1) | (hi < -2)
+    first = np.clip(lo, 0, w - 1).astype(np.int64)
+    last = np.clip(hi, 0, w - 1).astype(np.int64)
+    rows = np.flatnonzero(~empty)
+    f, e, y = first[rows], last[rows], ys[rows]
+    ok = ((f <= e) & _seen(g, f.astype(np.float64), y, shape) & _seen(g, e.astype(np.float64), y, shape)
+          & ~((f > 0) & _seen(g, f - 1.0, y, shape)) & ~((e < w - 1) & _seen(g, e + 1.0, y, shape)))
+    doubt = np.zeros(h, bool)
+    doubt[rows[~ok]] = True
+    first[empty], last[empty] = w, -1
+    for r in np.flatnonzero(doubt):
+        cols = np.flatnonzero(_seen(g, np.arange(w, dtype=np.float64), np.float64(r), shape))
+        first[r], last[r] = (cols[0], cols[-1]) if cols.size else (w, -1)
+    return first, last
 
 
 def border_median(aligned: np.ndarray, background: np.ndarray, valid: np.ndarray, cur_from_olders: np.ndarray,
                   min_frames: int) -> None:
     """Extend the background into the strips that only some aligned frames saw (in place).
 
+    Only the pixels outside the all-frames region are visited, in chunks of at most ``BORDER_CHUNK``
+    (so the extra memory is bounded on any frame size). A pixel counts as seen by an older frame when
+    it maps back one pixel or more inside it (:func:`seen_columns`, one run of columns per row). The
+    median of the frames that saw a pixel is taken with the uint8 selection network of
+    :func:`median_uint8` on a full stack: of the frames that did not see it, enough are set to 0 and
+    the others to 255 that the middle of the stack is the lower (then the upper) middle of the seen
+    values; the two are averaged, rounded down, as in :func:`median_uint8`.
+
     Parameters
     ----------
-    aligned : ndarray of shape (L, H, W), uint8
+    aligned : ndarray of shape (L, H, W), uint8, C-contiguous
         The warped previous frames (0 outside each footprint); filled with the background where a
         frame saw nothing and the pixel becomes valid.
-    background : ndarray of shape (H, W), uint8
+    background : ndarray of shape (H, W), uint8, C-contiguous
         The all-frames median; set to the median of the covering frames on the new valid pixels.
-    valid : ndarray of shape (H, W), bool
+    valid : ndarray of shape (H, W), bool, C-contiguous
         The all-frames region (:func:`footprint_mask`); pixels seen by ``min_frames`` or more frames
         are added.
     cur_from_olders : ndarray of shape (L, 3, 3)
@@ -139,43 +213,46 @@ def border_median(aligned: np.ndarray, background: np.ndarray, valid: np.ndarray
     n, h, w = aligned.shape
     if min_frames >= n:
         return
-    older_from_cur = np.stack([np.linalg.inv(hom) for hom in cur_from_olders])
-    t = BORDER_TILE
-    for y0 in range(0, h, t):
-        for x0 in range(0, w, t):
-            y1, x1 = min(y0 + t, h), min(x0 + t, w)
-            tile_valid = valid[y0:y1, x0:x1]
-            # only the pixels outside the all-frames region can become valid: map just those back
-            outside = np.flatnonzero(~tile_valid)
-            if outside.size == 0:
-                continue
-            tw = x1 - x0
-            pts = np.stack([x0 + outside % tw, y0 + outside // tw, np.ones(outside.size, np.int64)])
-            pts = pts.astype(np.float64)
-            covered = np.empty((n, outside.size), dtype=bool)
-            for k, hom in enumerate(older_from_cur):
-                q = hom @ pts
-                x, y = q[0] / q[2], q[1] / q[2]
-                covered[k] = (q[2] > 0) & (x >= 1) & (x <= w - 2) & (y >= 1) & (y <= h - 2)
-            count = covered.sum(axis=0)
-            keep = count >= min_frames
-            if not keep.any():
-                continue
-            new = outside[keep]
-            cov = covered[:, keep]
-            rows, cols = y0 + new // tw, x0 + new % tw
-            vals = np.where(cov, aligned[:, rows, cols], np.uint16(0xFFFF))
-            vals = np.sort(vals.astype(np.uint16), axis=0)
-            c = count[keep]
-            lo = np.take_along_axis(vals, ((c - 1) // 2)[None], axis=0)[0]
-            hi = np.take_along_axis(vals, (c // 2)[None], axis=0)[0]
-            med = ((lo + hi) >> 1).astype(np.uint8)
-            background[rows, cols] = med
-            valid[rows, cols] = True
-            for k in range(n):
-                fill = ~cov[k]
-                if fill.any():
-                    aligned[k, rows[fill], cols[fill]] = med[fill]
+    for name, a in (("aligned", aligned), ("background", background), ("valid", valid)):
+        if not a.flags.c_contiguous:
+            raise ValueError(f"border_median writes {name} in place through a flat view; pass a C-contiguous array")
+    runs = [seen_columns(np.linalg.inv(hom), (h, w)) for hom in cur_from_olders]
+    first = np.stack([f for f, _ in runs])
+    last = np.stack([e for _, e in runs])
+    outside = np.flatnonzero(~valid.reshape(-1))
+    stack_rows = n | 1  # an odd stack (one more row for even L), so its middle is one value
+    flat_aligned, flat_background, flat_valid = aligned.reshape(n, -1), background.reshape(-1), valid.reshape(-1)
+    for start in range(0, outside.size, BORDER_CHUNK):
+        pixels = outside[start:start + BORDER_CHUNK]
+        rows, cols = np.divmod(pixels, w)
+        seen = np.zeros((stack_rows, pixels.size), bool)  # the extra row of an even L sees nothing
+        for k in range(n):
+            np.greater_equal(cols, np.take(first[k], rows), out=seen[k])
+            seen[k] &= cols <= np.take(last[k], rows)
+        count = np.zeros(pixels.size, np.uint8)
+        for k in range(n):
+            count += seen[k]
+        keep = np.flatnonzero(count >= min_frames)
+        if keep.size == 0:
+            continue
+        pixels, seen, count = pixels[keep], seen[:, keep], count[keep]
+        values = np.zeros((stack_rows, pixels.size), np.uint8)
+        for k in range(n):
+            np.take(flat_aligned[k], pixels, out=values[k])
+        middle = stack_rows // 2
+        halves = []
+        for zeros in (middle - (count - 1) // 2, middle - count // 2):  # lower middle, then upper middle
+            filled = np.empty_like(values)
+            unseen_so_far = np.zeros(pixels.size, np.uint8)
+            for k in range(stack_rows):
+                unseen_so_far += ~seen[k]
+                filled[k] = np.where(seen[k], values[k], np.where(unseen_so_far <= zeros, np.uint8(0), np.uint8(255)))
+            halves.append(median_uint8(filled.reshape(stack_rows, 1, -1))[0].astype(np.uint16))
+        med = ((halves[0] + halves[1]) >> 1).astype(np.uint8)
+        flat_background[pixels] = med
+        flat_valid[pixels] = True
+        for k in range(n):
+            flat_aligned[k][pixels] = np.where(seen[k], values[k], med)
 
 
 def _median3(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
