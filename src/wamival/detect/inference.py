@@ -311,6 +311,13 @@ class InferenceNets:
             self._prepared[name] = prepared
         return self._prepared[name]
 
+    def prepare(self) -> InferenceNets:
+        """Make both networks' inference copies now (folding, weight reordering, the move to the
+        device) rather than on the first frame that has windows; returns ``self``."""
+        self._net("dr")
+        self._net("lp")
+        return self
+
     def _forward(self, net: nn.Module, windows: np.ndarray) -> torch.Tensor:
         if self.precision == "fp32":
             # the reference scaling of :func:`wamival.detect.cnn.normalise_windows`, on the device

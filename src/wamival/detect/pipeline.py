@@ -187,7 +187,8 @@ class Detector:
         models.dr.eval()
         models.lp.eval()
         # prepare the inference copies now, so an unavailable device or precision fails before frame 1
-        inference_nets(models, precision=config.cnn.precision, device=config.cnn.device)
+        # and the first frame with candidates does not pay for folding and reordering the weights
+        inference_nets(models, precision=config.cnn.precision, device=config.cnn.device).prepare()
         self.front = FrontEnd(config)
 
     def step(self, image: np.ndarray, index: int | None = None) -> FrameRecord:

@@ -110,6 +110,22 @@ def test_inference_nets_are_built_once_per_pair_precision_and_device() -> None:
     assert run_lp(models, _windows(2, 45), CNNConfig(device="cpu")).shape == (2, 15, 15)
 
 
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_a_detector_prepares_both_networks_before_the_first_frame(precision: str,
+                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    """Folding and reordering happen at construction, not inside the first frame that has windows."""
+    if precision == "bf16" and not inference.cpu_has_bf16():
+        pytest.skip("this CPU has no native bfloat16")
+    made = []
+    prepare = InferenceNets._net
+    monkeypatch.setattr(InferenceNets, "_net", lambda self, name: made.append(name) or prepare(self, name))
+    models = _models()
+    Detector(Config().with_overrides([f"cnn.precision={precision}", "cnn.device=cpu"]), models)
+    assert sorted(set(made)) == ["dr", "lp"]
+    nets = inference_nets(models, precision=precision, device="cpu")
+    assert sorted(nets._prepared) == ["dr", "lp"]
+
+
 def test_config_rejects_unknown_precision_and_device() -> None:
     with pytest.raises(ValueError, match="cnn.precision must be fp32 or bf16"):
         Config().with_overrides(["cnn.precision=fp16"])
