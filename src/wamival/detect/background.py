@@ -23,8 +23,9 @@ Data layout (chosen for speed, measured in ``bench/detect_throughput.py``):
   outside the all-frames region are visited, in chunks of ``BORDER_CHUNK``, and coverage there is
   exact per pixel (the pixel mapped back into each older frame lies inside it, one pixel in), found
   per row as one run of columns (:func:`seen_columns`). The median there uses the same selection
-  network as the full frame, on stacks whose unseen entries are set to 0 or 255. In those strips each aligned frame is filled with the background where it saw nothing, so the CNN
-  windows there show a still scene in the previous channels rather than black.
+  network as the full frame, on stacks whose unseen entries are set to 0 or 255. In those strips
+  each aligned frame is filled with the background where it saw nothing, so the CNN windows there
+  show a still scene in the previous channels rather than black.
 - Light changes: after the median, the background's local mean is matched to the current frame's on
   a coarse grid of ``background.illumination_cell`` px cells (masked to valid pixels), upsampled
   bilinearly. This removes slow global and regional brightness changes and leaves small vehicles,
@@ -215,13 +216,15 @@ def border_median(aligned: np.ndarray, background: np.ndarray, valid: np.ndarray
         return
     for name, a in (("aligned", aligned), ("background", background), ("valid", valid)):
         if not a.flags.c_contiguous:
-            raise ValueError(f"border_median writes {name} in place through a flat view; pass a C-contiguous array")
+            raise ValueError(f"border_median writes {name} in place through a flat view; "
+                             "pass a C-contiguous array")
     runs = [seen_columns(np.linalg.inv(hom), (h, w)) for hom in cur_from_olders]
     first = np.stack([f for f, _ in runs])
     last = np.stack([e for _, e in runs])
     outside = np.flatnonzero(~valid.reshape(-1))
     stack_rows = n | 1  # an odd stack (one more row for even L), so its middle is one value
-    flat_aligned, flat_background, flat_valid = aligned.reshape(n, -1), background.reshape(-1), valid.reshape(-1)
+    flat_aligned = aligned.reshape(n, -1)
+    flat_background, flat_valid = background.reshape(-1), valid.reshape(-1)
     for start in range(0, outside.size, BORDER_CHUNK):
         pixels = outside[start:start + BORDER_CHUNK]
         rows, cols = np.divmod(pixels, w)
@@ -246,7 +249,8 @@ def border_median(aligned: np.ndarray, background: np.ndarray, valid: np.ndarray
             unseen_so_far = np.zeros(pixels.size, np.uint8)
             for k in range(stack_rows):
                 unseen_so_far += ~seen[k]
-                filled[k] = np.where(seen[k], values[k], np.where(unseen_so_far <= zeros, np.uint8(0), np.uint8(255)))
+                sentinel = np.where(unseen_so_far <= zeros, np.uint8(0), np.uint8(255))
+                filled[k] = np.where(seen[k], values[k], sentinel)
             halves.append(median_uint8(filled.reshape(stack_rows, 1, -1))[0].astype(np.uint16))
         med = ((halves[0] + halves[1]) >> 1).astype(np.uint8)
         flat_background[pixels] = med

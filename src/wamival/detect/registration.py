@@ -5,8 +5,9 @@ Scheme (one registration per frame, DESIGN.md step 1):
 1. **Coarse.** ORB (or SIFT) features on a reduced level of both frames (at most
    ``registration.pyramid_scale`` of full size, and smaller for large frames so that the reduced level
    holds at most ``registration.coarse_max_pixels``), brute-force Hamming (L2 for SIFT) matching with
-   Lowe's ratio test, RANSAC homography. Global matching has no search window, so platform motion of
-   any size (WPAFB: up to ~320 px per frame at full resolution) is found.
+   Lowe's ratio test (the Hamming distances as one exact int8 matrix product,
+   :func:`two_nearest_hamming`), RANSAC homography. Global matching has no search window, so platform
+   motion of any size (WPAFB: up to ~320 px per frame at full resolution) is found.
 2. **Refine** (``registration.refine``). Corner points on a grid of small tiles of the previous frame at
    full resolution, predicted into the current frame by the coarse homography, tracked by pyramidal
    Lucas-Kanade on the tile crops only (so the cost does not grow with the frame size), then a second
@@ -25,13 +26,21 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+import torch
 
 from wamival.check import check_image
 from wamival.config import RegistrationConfig
 from wamival.geometry import normalise_homography
 from wamival.types import RegistrationResult
 
-__all__ = ["chain", "coarse_features", "CoarseFeatures", "compose", "estimate_homography"]
+__all__ = [
+    "chain",
+    "coarse_features",
+    "CoarseFeatures",
+    "compose",
+    "estimate_homography",
+    "two_nearest_hamming",
+]
 
 
 def _failed(n_matches: int, n_inliers: int, reason: str) -> RegistrationResult:
@@ -95,12 +104,72 @@ def coarse_features(image: np.ndarray, *, config: RegistrationConfig | None = No
 
 
 def _match(des_prev: np.ndarray, des_cur: np.ndarray, config: RegistrationConfig) -> np.ndarray:
-    """(M, 2) index pairs (prev, cur) passing Lowe's ratio test."""
-    norm = cv2.NORM_L2 if config.features == "sift" else cv2.NORM_HAMMING
-    knn = cv2.BFMatcher(norm).knnMatch(des_prev, des_cur, k=2)
-    pairs = [(m[0].queryIdx, m[0].trainIdx) for m in knn
-             if len(m) == 2 and m[0].distance < config.ratio * m[1].distance]
-    return np.array(pairs, dtype=np.int64).reshape(-1, 2)
+    """(M, 2) index pairs (prev, cur) passing Lowe's ratio test.
+
+    Binary (ORB) descriptors go through :func:`two_nearest_hamming`, the same nearest and second
+    nearest distances as OpenCV's brute-force ``knnMatch`` (so the same pairs, in the same order),
+    about twice as fast; SIFT descriptors through ``cv2.BFMatcher`` with the L2 norm.
+    """
+    if config.features == "sift" or not _HAS_INT_MM:
+        knn = cv2.BFMatcher(cv2.NORM_L2 if config.features == "sift" else cv2.NORM_HAMMING).knnMatch(
+            des_prev, des_cur, k=2)
+        pairs = [(m[0].queryIdx, m[0].trainIdx) for m in knn
+                 if len(m) == 2 and m[0].distance < config.ratio * m[1].distance]
+        return np.array(pairs, dtype=np.int64).reshape(-1, 2)
+    nearest, first, second = two_nearest_hamming(des_prev, des_cur)
+    good = np.flatnonzero(np.isfinite(second) & (first < config.ratio * second))
+    return np.stack([good, nearest[good]], axis=1).astype(np.int64).reshape(-1, 2)
+
+
+_HAS_INT_MM = hasattr(torch, "_int_mm")
+HAMMING_CHUNK = 512
+
+
+def two_nearest_hamming(query: np.ndarray, train: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each query descriptor's nearest train descriptor and its two smallest Hamming distances.
+
+    Bits b in {0, 1} become s = 2b - 1 in {-1, +1}; then the Hamming distance of two D-bit
+    descriptors is (D - s_q . s_t) / 2, and all dot products come from one int8 matrix product with
+    int32 sums (exact), HAMMING_CHUNK query rows at a time.
+
+    Parameters
+    ----------
+    query : ndarray of shape (Q, B), uint8
+        Packed binary descriptors (ORB: B = 32 bytes, D = 256 bits).
+    train : ndarray of shape (T, B), uint8
+
+    Returns
+    -------
+    nearest : ndarray of shape (Q,), int64
+        Index of a train descriptor at the smallest distance (which one, among ties, is unspecified).
+    first, second : ndarray of shape (Q,), float64
+        The smallest and the second smallest distance (equal on a tie; ``inf`` for ``second`` when
+        T < 2, and both ``inf`` when T = 0).
+    """
+    q_count, t_count = len(query), len(train)
+    nearest = np.zeros(q_count, np.int64)
+    first, second = np.full(q_count, np.inf), np.full(q_count, np.inf)
+    if q_count == 0 or t_count == 0:
+        return nearest, first, second
+    bits = query.shape[1] * 8
+
+    def signs(packed: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(np.unpackbits(packed, axis=1).astype(np.int8) * 2 - 1)
+
+    train_t = signs(np.ascontiguousarray(train)).t().contiguous()
+    query_s = signs(np.ascontiguousarray(query))
+    low = torch.iinfo(torch.int32).min
+    with torch.inference_mode():
+        for start in range(0, q_count, HAMMING_CHUNK):
+            dots = torch._int_mm(query_s[start:start + HAMMING_CHUNK], train_t)
+            top, index = dots.max(dim=1)
+            rows = slice(start, start + len(top))
+            nearest[rows] = index.numpy()
+            first[rows] = (bits - top.numpy().astype(np.float64)) / 2
+            if t_count > 1:
+                dots.scatter_(1, index[:, None], low)
+                second[rows] = (bits - dots.amax(dim=1).numpy().astype(np.float64)) / 2
+    return nearest, first, second
 
 
 def _tile_points(prev: np.ndarray, config: RegistrationConfig) -> np.ndarray:

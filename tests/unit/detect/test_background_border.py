@@ -59,7 +59,8 @@ def _brute_force(aligned: np.ndarray, valid: np.ndarray, background: np.ndarray,
 
 @pytest.mark.parametrize(("seed", "n", "min_frames", "strong"),
                          [(0, 5, 1, False), (1, 5, 3, False), (2, 4, 2, False), (3, 3, 1, False),
-                          (4, 5, 1, True), (5, 6, 1, True), (6, 4, 1, True), (7, 2, 1, True), (8, 7, 2, True)])
+                          (4, 5, 1, True), (5, 6, 1, True), (6, 4, 1, True), (7, 2, 1, True),
+                          (8, 7, 2, True)])
 def test_border_median_matches_a_per_pixel_brute_force(seed: int, n: int, min_frames: int, strong: bool,
                                                        monkeypatch: pytest.MonkeyPatch) -> None:
     rng = np.random.default_rng(seed)
@@ -94,7 +95,7 @@ def test_min_frames_above_the_stack_changes_nothing() -> None:
 
 @pytest.mark.parametrize("seed", range(6))
 def test_seen_columns_are_the_brute_force_runs(seed: int) -> None:
-    """Each row's seen pixels are one run, under rotation, zoom and perspective (rows that see nothing too)."""
+    """Each row's seen pixels are one run, under rotation, zoom and perspective (and rows that see none)."""
     rng = np.random.default_rng(100 + seed)
     shape = (240, 320)
     for hom in _homographies(rng, 3, strong=True):
@@ -137,4 +138,5 @@ def test_seen_columns_of_a_bound_that_does_not_depend_on_x() -> None:
     shape = (40, 50)
     first, last = seen_columns(g, shape)
     cols = np.arange(shape[1])
-    np.testing.assert_array_equal((cols >= first[:, None]) & (cols <= last[:, None]), _seen_by_brute_force(g, shape))
+    got = (cols >= first[:, None]) & (cols <= last[:, None])
+    np.testing.assert_array_equal(got, _seen_by_brute_force(g, shape))

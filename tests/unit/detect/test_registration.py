@@ -10,7 +10,14 @@ import pytest
 from _detect_scenes import make_sequence, texture
 
 from wamival.config import RegistrationConfig
-from wamival.detect.registration import chain, coarse_features, compose, estimate_homography
+from wamival.detect.registration import (
+    _match,
+    chain,
+    coarse_features,
+    compose,
+    estimate_homography,
+    two_nearest_hamming,
+)
 from wamival.geometry import corner_error
 
 WPAFB_CSV = Path(__file__).resolve().parents[4] / "shared" / "data" / "wpafb2009_train_homographies.csv"
@@ -121,3 +128,47 @@ def test_wpafb_camera_corner_error_below_half_a_pixel() -> None:
         pytest.skip(f"{WPAFB_CSV} is absent (shared data not mounted)")
     errors = _scene_corner_errors("wpafb", WPAFB_CSV)
     assert max(errors) < 0.5, errors
+
+
+def _hamming_brute_force(query: np.ndarray, train: np.ndarray) -> np.ndarray:
+    """(Q, T) Hamming distances by XOR and a bit count, one pair at a time."""
+    return np.array([[int(np.unpackbits(np.bitwise_xor(q, t)).sum()) for t in train] for q in query])
+
+
+@pytest.mark.parametrize(("q_count", "t_count", "chunk"), [(37, 53, 8), (20, 1, 512), (9, 2, 4), (5, 0, 512)])
+def test_two_nearest_hamming_is_the_brute_force(q_count: int, t_count: int, chunk: int,
+                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    from wamival.detect import registration
+
+    monkeypatch.setattr(registration, "HAMMING_CHUNK", chunk)
+    rng = np.random.default_rng(q_count)
+    train = rng.integers(0, 256, (t_count, 32), dtype=np.uint8)
+    query = rng.integers(0, 256, (q_count, 32), dtype=np.uint8)
+    if t_count > 2:  # exact copies (distance 0), a tie for the nearest, and an all-ones / all-zeros pair
+        query[:3] = train[:3]
+        train[5] = train[4]
+        query[3] = train[4] ^ np.uint8(1)
+        query[4], train[6] = 255, 0
+    nearest, first, second = two_nearest_hamming(query, train)
+    if t_count == 0:
+        assert np.all(np.isinf(first)) and np.all(np.isinf(second))
+        return
+    dist = _hamming_brute_force(query, train)
+    ordered = np.sort(dist, axis=1)
+    np.testing.assert_array_equal(first, ordered[:, 0])
+    np.testing.assert_array_equal(dist[np.arange(q_count), nearest], ordered[:, 0])
+    np.testing.assert_array_equal(second, ordered[:, 1] if t_count > 1 else np.inf)
+
+
+def test_orb_matches_are_opencvs_brute_force_knn_matches() -> None:
+    """The pairs passing the ratio test, in order, as OpenCV's ``BFMatcher(NORM_HAMMING)`` gives them."""
+    config = RegistrationConfig()
+    prev = texture((480, 640), seed=8)
+    cur = cv2.warpPerspective(prev, np.array([[1.0, 0.01, 4.0], [-0.01, 1.0, -2.0], [0, 0, 1.0]]), (640, 480))
+    des_prev, des_cur = coarse_features(prev).descriptors, coarse_features(cur).descriptors
+    knn = cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(des_prev, des_cur, k=2)
+    want = [(m[0].queryIdx, m[0].trainIdx) for m in knn if m[0].distance < config.ratio * m[1].distance]
+    got = _match(des_prev, des_cur, config)
+    assert len(want) > 100
+    np.testing.assert_array_equal(got, np.array(want).reshape(-1, 2))
+    assert len(_match(des_prev, des_cur[:1], config)) == 0  # one train descriptor: no second nearest
