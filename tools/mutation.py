@@ -78,7 +78,8 @@ MODULES: dict[str, tuple[list[str], list[str]]] = {
     "adversary": (["src/wamival/validate/adversary.py"],
                   ["tests/unit/validate/test_adversary_budget.py",
                    "tests/unit/validate/test_adversary_strategies.py", "tests/unit/validate/test_replay.py"]),
-    "replay": (["src/wamival/validate/replay.py"], ["tests/unit/validate/test_replay.py"]),
+    "replay": (["src/wamival/validate/replay.py"],
+               ["tests/unit/validate/test_replay.py", "tests/unit/validate/test_replay_mutants.py"]),
 }
 
 
@@ -214,6 +215,30 @@ def write_config(work: Path, module: str) -> None:
 REUSES_TINY_REPLAY = {"adversary", "lp", "engines", "coverage", "distance"}
 
 
+#: Per module whose code builds the tiny replay cache: the functions that write it. The module's other
+#: mutants are judged with a kept cache that the scratch copy's unmutated ``src/`` built once (their change
+#: cannot reach what is on disk; the mutated loading code still reads it in every session), the writers'
+#: mutants rebuild it in each of their sessions.
+WRITES_TINY_REPLAY: dict[str, set[str]] = {"replay": {"_frame_file", "_record_arrays", "save_record",
+                                                      "build_cache"}}
+
+
+def _function_of(mutant: str) -> str:
+    """The mangled function name of a mutant: ``pkg.mod.xǁClassǁmethod__mutmut_3`` -> ``xǁClassǁmethod``."""
+    return mutant.rsplit("__mutmut_", 1)[0].rsplit(".", 1)[-1]
+
+
+def _kept_tiny_replay(work: Path) -> Path:
+    """The kept tiny replay cache of a scratch copy, built by its unmutated ``src/`` if not there yet."""
+    kept = work / ".tiny_replay"
+    if not (kept / "ready").is_dir():
+        env = {**_env(), "PYTHONPATH": str(work / "src"), "WAMIVAL_TINY_REPLAY_DIR": str(kept)}
+        one = "tests/unit/validate/test_replay.py::test_empty_perturbation_gives_the_clean_track_bit_for_bit"
+        subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", one], cwd=work,
+                       env=env, check=True, capture_output=True)
+    return kept
+
+
 def _env(work: Path | None = None) -> dict[str, str]:
     # one thread: mutmut forks each mutant's session from a process that has run torch, and a forked
     # child waiting on the parent's OpenMP pool hangs without using CPU, so mutmut's CPU-time limit
@@ -236,10 +261,21 @@ def all_mutant_names(work: Path) -> list[str]:
 
 
 def _mutmut_run(work: Path, children: int, names: list[str]) -> float:
+    """``mutmut run`` of ``names`` (all mutants when empty); for a module of :data:`WRITES_TINY_REPLAY`,
+    in two runs: the mutants that cannot change the cache on disk with the kept one, then the writers'."""
     t0 = time.perf_counter()
+    writers = WRITES_TINY_REPLAY.get(work.name)
+    runs: list[tuple[list[str], dict[str, str]]] = [(names, _env(work))]
+    if writers:
+        names = names or all_mutant_names(work)
+        reuse = {**_env(work), "WAMIVAL_TINY_REPLAY_DIR": str(_kept_tiny_replay(work))}
+        runs = [([n for n in names if _function_of(n) not in writers], reuse),
+                ([n for n in names if _function_of(n) in writers], _env(work))]
     with open(work / "mutmut-run.log", "a") as log:
-        subprocess.run([sys.executable, "-m", "mutmut", "run", "--max-children", str(children), *names],
-                       cwd=work, env=_env(work), stdout=log, stderr=subprocess.STDOUT, check=False)
+        for batch, env in runs:
+            if batch or not writers:
+                subprocess.run([sys.executable, "-m", "mutmut", "run", "--max-children", str(children),
+                                *batch], cwd=work, env=env, stdout=log, stderr=subprocess.STDOUT, check=False)
     return time.perf_counter() - t0
 
 
@@ -297,7 +333,7 @@ def _restore_results(work: Path, before: dict[Path, dict], rerun: set[str]) -> i
         hashes = old["hash_by_function_name"]
         same = {f for f, h in new["hash_by_function_name"].items() if hashes.get(f) == h}
         for key, code in old["exit_code_by_key"].items():
-            function = key.rsplit("__mutmut_", 1)[0].rsplit(".", 1)[-1]
+            function = _function_of(key)
             if (code is not None and key not in rerun and function in same
                     and new["exit_code_by_key"].get(key, 0) is None):
                 new["exit_code_by_key"][key] = code
