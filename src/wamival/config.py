@@ -198,16 +198,24 @@ class RefineConfig:
 
     ``dr_threshold`` 0.3 and ``lp_threshold`` 0.35 were tuned on a held-out default-preset scene (seed
     7) with the shipped weights: at 0.5 / 0.5 precision 0.981, recall 0.896, F1 0.937; at 0.3 / 0.35
-    precision 0.962, recall 0.927, F1 0.944 (BENCHMARKS.md, section detector).
+    precision 0.962, recall 0.927, F1 0.944 (BENCHMARKS.md, section detector). ``dedupe_px`` 6 (was 4:
+    N_lp's twin peaks 5-6 px apart on one vehicle were false positives) and ``large_blob_area_px`` 75
+    (new) were chosen on the same seed 7 (bench/detect_peaks.py); the hidden seeds' figures are in
+    BENCHMARKS.md.
     """
 
     dr_threshold: float = 0.3
     near_distance_px: float = 15.0
     large_blob_px: int = 20
+    # Beyond the paper: a kept blob of more pixels than this goes to N_lp too (0 = the paper's rule
+    # alone), so two vehicles merged into one blob smaller than large_blob_px on each side are
+    # separated instead of detected once. A property of the blob alone, like the paper's rules, so an
+    # attack on one window cannot re-route a blob elsewhere in the frame.
+    large_blob_area_px: int = 75
     lp_threshold: float = 0.35
     lp_margin_px: int = 6
     peak_margin_px: float = 3.0
-    dedupe_px: float = 4.0
+    dedupe_px: float = 6.0
 
     def __post_init__(self) -> None:
         _require(self.lp_margin_px >= 0, "refine.lp_margin_px", "must be >= 0")
@@ -216,6 +224,7 @@ class RefineConfig:
         _require(0 < self.dr_threshold < 1, "refine.dr_threshold", "must be in (0, 1)")
         _require(self.near_distance_px >= 0, "refine.near_distance_px", "must be >= 0")
         _require(self.large_blob_px >= 1, "refine.large_blob_px", "must be >= 1")
+        _require(self.large_blob_area_px >= 0, "refine.large_blob_area_px", "must be >= 0 (0 = off)")
         _require(0 < self.lp_threshold < 1, "refine.lp_threshold", "(delta_lp) must be in (0, 1)")
 
 

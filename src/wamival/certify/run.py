@@ -34,6 +34,7 @@ from wamival.certify.lift import LiftResult, PossibleDetection, clean_possibilit
 from wamival.certify.realise import Realisation, Realiser
 from wamival.certify.window import DRBound, LPBound, WindowCertifier, budget_levels
 from wamival.config import Config
+from wamival.detect.refine import large_blobs
 from wamival.types import FrameRecord
 from wamival.validate.records import RunKey, RunRecord
 from wamival.validate.replay import ReplayCache
@@ -121,13 +122,14 @@ class RunCertifier:
         out: list[PossibleDetection] = []
         near = np.flatnonzero(np.all(np.abs(xy - pred) <= reach, axis=1))
         bbox = rec.candidates.bbox
+        large = large_blobs(rec.candidates, config=cfg)
         zero = np.zeros(2)
         for i in near:
             may, sure = self.dr_open(frame, int(i), levels)
             if not may:
                 continue
             certain = False
-            if sure and not (bbox[i, 2] > cfg.large_blob_px or bbox[i, 3] > cfg.large_blob_px):
+            if sure and not large[i]:
                 close = np.flatnonzero(np.hypot(*(xy - xy[i]).T) <= cfg.near_distance_px)
                 certain = all(j == i or not self.dr_open(frame, int(j), levels)[0] for j in close)
             out.append(PossibleDetection(xy[i].astype(np.float64), zero, certain, "candidate", int(i)))

@@ -4,8 +4,10 @@ Rules (DESIGN.md steps 5-7):
 
 - A candidate is **kept** when N_dr's vehicle probability is >= ``refine.dr_threshold``.
 - A kept blob goes to **location prediction** (N_lp) when another kept blob's centroid lies within
-  ``refine.near_distance_px``, or when its bounding box is wider or taller than ``refine.large_blob_px``;
-  any other kept blob is a **direct** detection at its centroid.
+  ``refine.near_distance_px``, or when its bounding box is wider or taller than ``refine.large_blob_px``
+  (the paper's rule), or when it has more than ``refine.large_blob_area_px`` pixels (beyond the paper:
+  two vehicles merged into one blob below 20x20 px were detected once; seed 7, BENCHMARKS.md); any
+  other kept blob is a **direct** detection at its centroid.
 - N_lp windows: the blobs routed to N_lp are grouped (connected components of the "near" relation);
   each group's bounding box is covered by the fewest 45x45 windows whose inner part (the window less
   ``refine.lp_margin_px`` on each side) tiles the box, so every vehicle lies at least the margin inside
@@ -16,7 +18,8 @@ Rules (DESIGN.md steps 5-7):
 - A peak is accepted only within ``refine.peak_margin_px`` of the bounding box of a kept blob routed
   to N_lp that the window was placed for (this keeps N_lp from re-detecting direct detections or
   clutter seen at a window's edge); its provenance candidate is the nearest such blob. Regressed
-  detections from overlapping windows closer than ``refine.dedupe_px`` are merged (highest score kept).
+  detections closer than ``refine.dedupe_px`` are merged (highest score kept): peaks of overlapping
+  windows, and the twin peaks two cells (about 6 px) apart that N_lp leaves on one vehicle.
 
 :func:`detections_from_outputs` is pure: given the candidates, the window placement and the CNN
 outputs it recomputes the detections, so an attacked replay substitutes perturbed windows' outputs
@@ -37,7 +40,7 @@ from wamival.check import check_array
 from wamival.config import CNNConfig, RefineConfig
 from wamival.types import Candidates, Detection, FrameDetections, LPPlacement
 
-__all__ = ["detections_from_outputs", "heatmap_peaks", "place_lp_windows", "route_blobs"]
+__all__ = ["detections_from_outputs", "heatmap_peaks", "large_blobs", "place_lp_windows", "route_blobs"]
 
 
 def _near_pairs(xy: np.ndarray, radius: float) -> np.ndarray:
@@ -55,12 +58,12 @@ def route_blobs(candidates: Candidates, kept: np.ndarray, *, config: RefineConfi
     kept : ndarray of shape (K,), bool
         Blobs N_dr kept.
     config : RefineConfig
-        ``near_distance_px`` and ``large_blob_px``.
+        ``near_distance_px``, ``large_blob_px`` and ``large_blob_area_px``.
 
     Returns
     -------
     ndarray of shape (K,), bool
-        True for kept blobs near another kept blob or larger than ``large_blob_px`` on a side.
+        True for kept blobs near another kept blob or large (:func:`large_blobs`).
     """
     kept = check_array(kept, "kept", shape=(len(candidates),), dtype=bool)
     to_lp = np.zeros(len(candidates), dtype=bool)
@@ -69,9 +72,28 @@ def route_blobs(candidates: Candidates, kept: np.ndarray, *, config: RefineConfi
         return to_lp
     pairs = _near_pairs(candidates.xy[idx], config.near_distance_px)
     to_lp[idx[pairs.reshape(-1)]] = True
-    large = (candidates.bbox[:, 2] > config.large_blob_px) | (candidates.bbox[:, 3] > config.large_blob_px)
-    to_lp |= kept & large
+    to_lp |= kept & large_blobs(candidates, config=config)
     return to_lp
+
+
+def large_blobs(candidates: Candidates, *, config: RefineConfig) -> np.ndarray:
+    """Blobs that go to N_lp by their size alone, kept or not.
+
+    Parameters
+    ----------
+    candidates : Candidates
+    config : RefineConfig
+        ``large_blob_px`` (the paper's rule: wider or taller than that) and ``large_blob_area_px``
+        (more pixels than that; 0 = off).
+
+    Returns
+    -------
+    ndarray of shape (K,), bool
+    """
+    large = (candidates.bbox[:, 2] > config.large_blob_px) | (candidates.bbox[:, 3] > config.large_blob_px)
+    if config.large_blob_area_px > 0:
+        large |= candidates.area > config.large_blob_area_px
+    return large
 
 
 def place_lp_windows(candidates: Candidates, to_lp: np.ndarray, *, config: RefineConfig,
