@@ -40,7 +40,7 @@ import numpy as np
 
 from wamival.certify.lift import Choice
 from wamival.config import Config
-from wamival.detect.refine import heatmap_peaks
+from wamival.detect.refine import heatmap_peaks, large_blobs
 from wamival.search.methods import beam_search
 from wamival.search.schedule import Action, Node, PerturbationCache, ScheduleEvaluator
 from wamival.track.kalman import mahalanobis_many, measurement_model, update
@@ -155,8 +155,7 @@ class EffectAttack(Strategy):
         if len(xy):
             inside = mahalanobis_many(step.predicted_mean, step.predicted_covariance, xy, H=h, R=r) \
                 <= config.track.gate
-            large = np.maximum(record.candidates.bbox[:, 2], record.candidates.bbox[:, 3]) \
-                > config.refine.large_blob_px
+            large = large_blobs(record.candidates, config=config.refine)
             out += [self._candidate(record, int(i)) for i in np.flatnonzero(inside & ~large)]
         for w, members in enumerate(record.lp.members):
             for m in members:

@@ -130,7 +130,7 @@ def test_the_certifier_calls_a_centroid_certain_only_where_the_detector_puts_a_d
     no_peak = SimpleNamespace(possible_peaks=lambda: np.zeros(0, np.int64))
     certifier = SimpleNamespace(dr=lambda *a, **k: surely_kept, lp=lambda *a, **k: no_peak)
     cache = SimpleNamespace(record=lambda frame: rec)
-    run = RunCertifier(cache, certifier, config, radii=False)  # type: ignore[arg-type]
+    run = RunCertifier(cache, certifier, config, radii=False, realise=False)  # type: ignore[arg-type]
     for i in range(2):
         claims = run.possibilities(3, c.xy[i], 5.0, levels=3)
         made = np.hypot(*(rec.detections.xy - c.xy[i]).T) < 1e-9 if len(rec.detections) else np.zeros(0, bool)
