@@ -153,6 +153,13 @@ EQUIVALENT: tuple[tuple[str, str], ...] = (
      "where g == 0 the effect g * (end - x) is 0 for either end, and a zero effect is never chosen"),
     (r"effect\[changed\] = 1\.0",
      "changed elements rank among the non-negative effects either way, which are never chosen"),
+    (r"\(u <= -tol\)\)|\(u >= tol\)\)|torch\.nonzero\(gap >= tol\)",
+     "a violation exactly at the 1e-6 tolerance of a float32 value (the other side of the same test)"),
+    (r"if with_t:$", "an all-zero column appended to a CSR block adds no entries: HiGHS reads the same rows"),
+    (r"sp\.csr_matrix\(\(a\.shape\[0\], 1\)\)\], (format=None)?\)$",
+     "SciPy stacks CSR blocks into a CSR matrix by default"),
+    (r"empty = np\.zeros\((0, \)|0, None\)|1, np\.int32\))",
+     "HiGHS reads no column entries when the count of new nonzeros is 0"),
     (r"make_criterion\(self\.criterion, self\.wrapper\(net\), seed=None\)",
      "the seed only samples per-neuron MC/DC pairs; the adversary's criteria are per feature map "
      "(all pairs)"),

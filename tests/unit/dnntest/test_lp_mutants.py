@@ -306,3 +306,54 @@ def test_the_sequential_phase_leaves_the_seeds_linear_region(tiny_mlp) -> None:
     with torch.no_grad():
         got = float(_mlp_pieces(netd, torch.from_numpy(res.candidate[None]).double())["layers"]["2"][0, 0])
     assert got > thr
+
+
+def _first_layer_sign_sign_met(net: nn.Sequential, x0: np.ndarray, cand: np.ndarray, i: int, j: int) -> bool:
+    """Sign-sign (0[i] -> 2[j]) by hand: unit i of layer 0 alone changes sign, and 2[j] changes sign."""
+    w0, b0 = net[0].weight.detach().double().numpy(), net[0].bias.detach().double().numpy()
+    w2, b2 = net[2].weight.detach().double().numpy(), net[2].bias.detach().double().numpy()
+    h0, h1 = x0.astype(np.float64) @ w0.T + b0, cand.astype(np.float64) @ w0.T + b0
+    flipped = (h0 > 0) != (h1 > 0)
+    d0, d1 = np.maximum(h0, 0) @ w2.T + b2, np.maximum(h1, 0) @ w2.T + b2
+    return bool(flipped[i] and flipped.sum() == 1 and (d0[j] > 0) != (d1[j] > 0))
+
+
+def test_one_sequential_step_cuts_in_the_keep_bounds_its_solution_breaks(tiny_mlp) -> None:
+    """A single sequential-LP step (no exact phase): its LP starts with the flip and decision rows only,
+    and each cutting-plane round adds the "keep the sign" bounds of the other units that the solution
+    breaks, so these first-layer sign-sign conditions are met in that one step (checked by hand)."""
+    wrapper = ModelWrapper(tiny_mlp, input_shape=(2,), input_range=(-1.0, 1.0))
+    crit = make_criterion("ss", wrapper, granularity="neuron")
+    seeds = np.random.default_rng(0).uniform(-1, 1, (10, 2)).astype(np.float32)
+    for s, cond_id in ((2, "ss:0[0]->2[0]"), (3, "ss:0[1]->2[0]"), (4, "ss:0[0]->2[1]"), (8, "ss:0[1]->2[0]"),
+                       (8, "ss:0[1]->2[1]"), (0, "ss:0[0]->2[1]")):
+        cond = crit.condition(cond_id)
+        res = LPEngine(exact_share=0.0, slp_steps=1, time_limit=30.0).search(
+            wrapper, crit, cond, seeds[s], norm="linf", epsilon=0.5)
+        assert res.reason == "ok", (s, cond_id, res.reason)
+        assert _first_layer_sign_sign_met(tiny_mlp, seeds[s], res.candidate, cond.cond_units[0], cond.unit)
+
+
+def test_the_engines_defaults_and_its_lp_row_counts() -> None:
+    """The documented defaults; each LP solved records its rows: on one linear unit of 3 inputs, the 2 x 3
+    distance rows and the condition's row, one LP (no pattern to cut in)."""
+    engine = LPEngine()
+    assert (engine.time_limit, engine.max_solves, engine.max_rounds, engine.relinearise, engine.margin,
+            engine.max_rows, engine.exact_share, engine.slp_steps, engine.margin_growth, engine.method,
+            engine.slp_method) == (1.0, None, 40, 3, 1e-4, 400, 0.5, 8, 4.0, "highs", "parametric")
+    net = nn.Sequential(nn.Linear(3, 1), nn.ReLU())
+    with torch.no_grad():
+        net[0].weight.copy_(torch.tensor([[0.5, -1.0, 0.25]]))
+        net[0].bias.fill_(-0.4)
+    wrapper = ModelWrapper(net.eval(), input_shape=(3,))
+    crit = NeuronCoverage(wrapper)
+    res = engine.search(wrapper, crit, crit.conditions()[0], np.full(3, 0.5, np.float32), norm="linf",
+                        epsilon=0.5)
+    assert res.reason == "ok" and engine.lp_rows == [7] and len(engine.solve_times) == 1
+    with pytest.raises(ValueError, match="time_limit and margin must be > 0"):
+        LPEngine(time_limit=0.0)
+    with pytest.raises(ValueError, match="^method must be one of highs, highs-ds, highs-ipm, got 'simplex'$"):
+        LPEngine(method="simplex")
+    with pytest.raises(ValueError, match="^slp_method must be one of highs, highs-ds, highs-ipm, parametric, "
+                                         "got 'simplex'$"):
+        LPEngine(slp_method="simplex")
