@@ -172,6 +172,7 @@ def main() -> None:
     ap.add_argument("--engines", default="gradient,lp",
                     help="comma-separated: gradient, lp, lp/SLP_METHOD (e.g. lp/highs-ipm: the LP engine's "
                          "sequential-LP phase on the LP with 2n distance rows)")
+    ap.add_argument("--criteria", default="nc,ss", help="comma-separated: nc (per neuron), ss (per map)")
     ap.add_argument("--max-solves", type=int, default=12, help="LP solves per search (LP engine)")
     ap.add_argument("--time-limit", type=float, default=30.0, help="LP engine seconds per search")
     ap.add_argument("--train-steps", type=int, default=300)
@@ -223,7 +224,9 @@ def main() -> None:
 
     print(f"{'crit':12} {'engine':13} {'network':28} {'tests':>5} {'s / test':>30} {'s / iteration':>30}")
     base = "N_dr (chain)"
-    for crit, gran in (("nc", "neuron"), ("ss", "feature")):
+    granularity = {"nc": "neuron", "ss": "feature"}
+    for crit in args.criteria.split(","):
+        gran = granularity[crit]
         for engine in args.engines.split(","):
             runs: dict[str, list[tuple[float, float, int]]] = {name: [] for name in nets}
             for rep in range(args.repeats + 1):

@@ -316,7 +316,12 @@ class TrackConfig:
 
 @dataclass(frozen=True)
 class DNNTestConfig:
-    """Coverage-guided DNN test generation."""
+    """Coverage-guided DNN test generation.
+
+    ``epsilon`` is the engines' distance bound around each seed, in the model's input units (L_inf,
+    L_2) or a number of input elements (L_0). It is not ``validate.attack_budget`` renamed: under L_0
+    the attack budget is a fraction of a window's elements, so the two keep their own names.
+    """
 
     criterion: str = "nc"
     engine: str = "gradient"
