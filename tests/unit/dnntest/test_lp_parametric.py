@@ -1,6 +1,7 @@
 """The sequential-LP phase's LP without the 2n distance rows (``_LinfRowsLP``), judged by scipy's
 ``linprog`` on the LP with them: the same optimal t, a feasible point, the same infeasibility, and the
-root reached by Newton steps (a few HiGHS solves, not a bisection's thirty)."""
+root reached by Newton steps (a few HiGHS solves, not a bisection's thirty), also after rows are added
+to a solved LP."""
 
 from __future__ import annotations
 
@@ -93,3 +94,16 @@ def test_rows_met_at_the_seed_and_no_rows_give_the_seed() -> None:
         status, z = lp.solve(10.0)
         assert status == "optimal" and z[-1] == 0.0
         np.testing.assert_allclose(x_lin + z[:-1], x0, atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_rows_added_after_a_solve_give_the_optimum_of_all_rows(seed: int) -> None:
+    """The cutting-plane rounds add rows to a solved LP; the next solve starts from the last optimum."""
+    x0, x_lin, a, b = _instance(seed, 80, 6)
+    lp = _LinfRowsLP(0.0 - x0, 1.0 - x0, x0 - x_lin, 1.0)
+    for rows in (slice(0, 3), slice(3, 6)):
+        lp.add_rows(sp.csr_matrix(a[rows]), b[rows])
+        status, z = lp.solve(60.0)
+        upto = rows.stop
+        judge = _with_distance_rows(x0, x_lin, a[:upto], b[:upto], 1.0)
+        assert status == "optimal" and z[-1] == pytest.approx(judge.x[-1], abs=1e-8)

@@ -196,10 +196,12 @@ class _LinfRowsLP:
     never pass the root (a tangent of a convex function lies under it), so the iteration climbs to the
     optimum, one warm-started dual-simplex solve per step (only the columns' bounds change); a step
     that leaves the bracket is replaced by a bisection, and t = epsilon is tried before anything above
-    the last point below the root is accepted. The sequential-LP phase's LPs have 2 to a few dozen
-    rows over up to 1,764 columns; BENCHMARKS.md ("DNN test generation on general graphs") compares this
-    with the 2n-row LP. ``y`` is ``x' - x0`` (the perturbation from the seed); rows and solutions are
-    given and returned in the engine's variables ``delta = y + shift`` (``x' = x_lin + delta``)."""
+    the last point below the root is accepted. It starts at t = 0 (the box is a point: a cheap first
+    solve whose basis warm-starts the rest), or after rows are added to a solved LP at the last optimum
+    (the feasible set only shrinks). The sequential-LP phase's LPs have 2 to a few dozen rows over up
+    to 1,764 columns; BENCHMARKS.md ("DNN test generation on general graphs") compares this with the
+    2n-row LP. ``y`` is ``x' - x0`` (the perturbation from the seed); rows and solutions are given and
+    returned in the engine's variables ``delta = y + shift`` (``x' = x_lin + delta``)."""
 
     #: phi(t) <= tol counts as feasible (HiGHS's own feasibility tolerance is 1e-7)
     tol = 1e-9
@@ -224,6 +226,7 @@ class _LinfRowsLP:
         self._cols = np.arange(self.n, dtype=np.int32)
         #: HiGHS solves made (one per value of t tried)
         self.runs = 0
+        self._start = 0.0  # where the next solve starts: 0, or the last optimum (a lower bound of the next)
 
     def add_rows(self, a: sp.csr_matrix, b: np.ndarray) -> None:
         """Rows ``a delta <= b`` (a: (R, n))."""
@@ -257,6 +260,7 @@ class _LinfRowsLP:
             np.asarray(sol.col_value, np.float64)[: self.n]
 
     def _optimal(self, t: float, y: np.ndarray) -> tuple[str, np.ndarray]:
+        self._start = t  # rows added later only raise the optimum
         return "optimal", np.append(y + self.shift, t)
 
     def solve(self, time_limit: float) -> tuple[str, np.ndarray | None]:
@@ -264,12 +268,13 @@ class _LinfRowsLP:
         if self.n_rows == 0:
             return self._optimal(0.0, np.zeros(self.n))
         end = time.perf_counter() + time_limit
-        status, phi, slope, y = self._phi(0.0, end)
+        start = self._start
+        status, phi, slope, y = self._phi(start, end)
         if status != "optimal":
             return status, None
         if phi <= self.tol:
-            return self._optimal(0.0, y)
-        below = (0.0, phi, slope)  # the last t known to be below the root, phi and slope there
+            return self._optimal(start, y)
+        below = (start, phi, slope)  # the last t known to be below the root, phi and slope there
         above: tuple[float, np.ndarray] | None = None  # the best t known to be feasible, and its y
         for _ in range(self.max_steps):
             t_lo, phi_lo, slope_lo = below
@@ -317,13 +322,15 @@ class _Solves:
 class _SearchState:
     """What one search for one requirement set carries between LP solves: the sequential-LP phase's
     margin (it grows after each unconfirmed step), per lazy requirement (by index) the units the
-    concrete pass saw leave their bounds, which are enforced from then on, and the search's LP-solve
-    budget with the count the current phase must leave to the next one (``floor``)."""
+    concrete pass saw leave their bounds, which are enforced from then on, the search's LP-solve
+    budget with the count the current phase must leave to the next one (``floor``), and the free input
+    elements (the requirements' receptive field: the same for every linearisation of the search)."""
 
     margin: float
     solves: _Solves = field(default_factory=lambda: _Solves(None))
     floor: int = 0
     sticky: dict[int, np.ndarray] = field(default_factory=dict)
+    free: torch.Tensor | None = None
 
 
 class LPEngine(Engine):
@@ -552,10 +559,13 @@ class LPEngine(Engine):
         upto = layer_op[deepest]
         gran = criterion.granularity
         info = {li.name: li for li in wrapper.layers}
-        _, pat = _forward(graph, x_lin, None, upto)
+        vals0, pat = _forward(graph, x_lin, None, upto)
         overridden = self._overrides(pat, reqs, deepest, info, gran) if override else {}
-        vals0, _ = _forward(graph, x_lin, pat, upto)
-        free = self._receptive_field(graph, reqs, info, gran, x0.shape)
+        if overridden:  # the recorded pattern reproduces the concrete pass; an overridden one does not
+            vals0, _ = _forward(graph, x_lin, pat, upto)
+        if state.free is None:
+            state.free = self._receptive_field(graph, reqs, info, gran, x0.shape)
+        free = state.free
         n = int(free.numel())
         xl = x_lin.reshape(-1)
         x0f = x0.reshape(-1)
