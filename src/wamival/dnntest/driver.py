@@ -176,7 +176,6 @@ def generate_tests(
             part = wrapper.activations(x[s : s + 256])
             acts = part if not acts else {k: torch.cat([acts[k], part[k]]) for k in acts}
     covered: set[str] = set() if criterion.pairwise else criterion.covered_by(acts)
-    tried: set[str] = set()
     kept = KeptTests(wrapper.input_shape, spool)
     interrupted = False
     history: list[dict[str, float]] = []
@@ -184,6 +183,15 @@ def generate_tests(
     engine_seconds: list[float] = []
     all_ids = [c.id for c in criterion.conditions()]
     total = len(all_ids)
+    # open conditions (neither covered nor tried) as a mask in the conditions' order: filtering the id
+    # list per iteration cost 7 ms an iteration on N_dr's 34,752 nc conditions, more on larger nets
+    position = {cid: i for i, cid in enumerate(all_ids)}
+    is_open = np.ones(total, dtype=bool)
+
+    def close(ids: set[str]) -> None:
+        is_open[[position[c] for c in ids if c in position]] = False
+
+    close(covered)
     it = 0
     # one thread for the loop: its forward passes are of single inputs (see torch_threads)
     with (
@@ -197,12 +205,12 @@ def generate_tests(
             if stop.requested:
                 interrupted, it = True, it - 1
                 break
-            open_ids = [c for c in all_ids if c not in covered and c not in tried]
-            if not open_ids:
+            open_idx = np.flatnonzero(is_open)
+            if not open_idx.size:
                 it -= 1
                 break
-            cond = criterion.condition(open_ids[int(rng.integers(len(open_ids)))])
-            tried.add(cond.id)
+            cond = criterion.condition(all_ids[int(open_idx[int(rng.integers(open_idx.size))])])
+            close({cond.id})
             idx = _choose_seed(criterion, cond, acts, rng)
             seed_x = x[idx].numpy()
             t0 = time.perf_counter()
@@ -228,6 +236,7 @@ def generate_tests(
                         else criterion.covered_by(cacts)
                     )
                     covered |= new
+                    close(new)
                     not_covered.pop(cond.id, None)
             n_adv = kept.n_adversarial
             history.append(

@@ -692,8 +692,13 @@ class ModelWrapper:
     # -- evaluation ------------------------------------------------------------------------------
     @contextlib.contextmanager
     def mode(self) -> Iterator[None]:
-        """Put the model in eval mode and restore each module's train/eval flag afterwards."""
+        """Put the model in eval mode and restore each module's train/eval flag afterwards (a model
+        already in eval mode is left alone: the engines call this per forward pass, and writing the flag
+        of every module twice took 4 % of an nc run on the residual N_dr)."""
         flags = [(m, m.training) for m in self.model.modules()]
+        if not any(training for _, training in flags):
+            yield
+            return
         self.model.eval()
         try:
             yield

@@ -91,6 +91,25 @@ def test_mode_is_restored_and_eval_is_used():
     assert [m.training for m in net.modules()] == before
 
 
+def test_a_model_in_eval_mode_is_not_written_to(monkeypatch):
+    """activations / gradient / predict on a model already in eval mode set no module attribute (the
+    engines call them per forward pass); a model in train mode still runs in eval mode."""
+    net = _ndr_random_bn().eval()
+    w = ModelWrapper(net, input_shape=(4, 21, 21))
+    writes = []
+    real = torch.nn.Module.__setattr__
+    monkeypatch.setattr(torch.nn.Module, "__setattr__",
+                        lambda m, name, value: (writes.append(name), real(m, name, value))[1])
+    x = torch.rand(2, 4, 21, 21, generator=torch.Generator().manual_seed(2))
+    acts = w.activations(x)
+    w.gradient(x, lambda a: a["output"][:, 1])
+    w.predict(x)
+    assert writes == []
+    net.train()
+    torch.testing.assert_close(w.activations(x)["layers.3"], acts["layers.3"])
+    assert "training" in writes and net.training
+
+
 def test_activations_and_gradient_match_torch_func():
     net = _ndr_random_bn(2).eval()
     w = ModelWrapper(net, input_shape=(4, 21, 21))
