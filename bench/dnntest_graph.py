@@ -26,7 +26,8 @@ It also times the wrapper alone: ``ModelWrapper.activations`` (the traced graph 
 against the same values read with forward hooks on N_dr's modules (what the chain-only wrapper did).
 
     .venv/bin/python bench/dnntest_graph.py [--iterations 8] [--inputs 20] [--repeats 5] [--resnet18]
-        [--engines lp] [--max-solves 12] [--weights DIR]   # DIR keeps the trained nets between runs
+        [--engines lp,lp/highs-ipm] [--criteria nc,ss] [--max-solves 12] [--chain-control]
+        [--weights DIR]   # DIR keeps the trained nets between runs
     .venv/bin/python bench/dnntest_graph.py --profile 6      # where an LP search spends its time
 """
 
