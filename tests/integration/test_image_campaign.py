@@ -296,3 +296,48 @@ def test_search_threat_image_bad_input_is_one_line_before_any_work(
     err = capsys.readouterr().err.strip()
     assert re.search(match, err) and "\n" not in err, err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("patience", [1, 2])
+def test_rounds_end_by_the_rules_and_after_patience_rounds_without_gain(
+    image_campaign: Path, scene_dir: Path, patience: int
+) -> None:
+    """The judge re-derives the stop rule from the recorded rounds: every round but the last meets no
+    stop condition, the last meets one (all frames missed, the round limit, repeated goals, or
+    ``patience`` rounds in a row without more frames missed or 1 px more distance than the best)."""
+    import dataclasses
+
+    import torch
+
+    from wamival.config import Config
+    from wamival.detect.models import resolve_models
+    from wamival.imagespace.attack import run_image_test
+    from wamival.imagespace.threat import ImageThreat
+    from wamival.scene.directory import open_scene
+    from wamival.validate.replay import ReplayCache
+
+    torch.set_num_threads(1)
+    config = Config()
+    config = dataclasses.replace(config, track=dataclasses.replace(config.track, max_steps=9),
+                                 validate=dataclasses.replace(config.validate, steps=9))
+    cache = ReplayCache.load(image_campaign / "cache", config=config)
+    threat = ImageThreat(region="patch", patch_px=48, rounds=4, steps=4, patience=patience)
+    # two grey levels: too little to make the tracker leave the target, so the rounds run out of gain
+    record = run_image_test(cache, open_scene(scene_dir), 10, 3, 2, models=resolve_models(None, config.cnn),
+                            config=config, threat=threat, norm="linf", budget=2.0, thresholds=(5.0,),
+                            distance="max")
+    rounds = record.extra["rounds"]
+
+    def stops(i: int, stalled: int) -> bool:
+        r = rounds[i]
+        return r["missed"] == 2 or r["round"] == threat.rounds or not r["changed"] or stalled >= patience
+
+    best_missed, best_dist, stalled = rounds[0]["missed"], rounds[0]["distance_px"], 0
+    for i, r in enumerate(rounds):
+        if i:
+            gained = r["missed"] > best_missed or r["distance_px"] > best_dist + 1.0
+            stalled = 0 if gained else stalled + 1
+            if (r["missed"], r["distance_px"]) > (best_missed, best_dist):
+                best_missed, best_dist = r["missed"], r["distance_px"]
+        assert stops(i, stalled) == (i == len(rounds) - 1), (i, rounds)
+    assert any(r["missed"] < 2 for r in rounds)

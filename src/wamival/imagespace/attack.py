@@ -18,7 +18,9 @@ The search (the goals of each round come from :mod:`wamival.imagespace.goals`: t
    The perturbation is rounded to uint8 frames and the **detector itself** (registration, background,
    threshold, morphology, components, both CNNs, blob rules) runs again on the perturbed frames; the
    tracker follows. This repeats (``image.rounds``) while the goals or the tracker's associations
-   change, and stops when the tracker leaves the target's clean detection on every attacked frame.
+   change and some round of the last ``image.patience`` gained on the best one (more attacked frames
+   missed, or the track moved 1 px farther), and stops when the tracker leaves the target's clean
+   detection on every attacked frame.
 3. **Measure.** The round with the most attacked frames missed (then the largest track distance) is
    kept. The detector continues on the clean frames after the attack for L more frames, since an
    attacked frame stays in the background median and in the previous-frame channels of the frames after
@@ -57,7 +59,29 @@ from wamival.validate.records import RunKey, RunRecord
 from wamival.validate.replay import ReplayCache, resume_target
 from wamival.vocab import STRATEGIES, one_of
 
-__all__ = ["ImageAttack", "WarmStart", "image_attack", "run_image_test", "warm_start"]
+__all__ = ["ImageAttack", "WarmStart", "image_attack", "run_image_test", "stalled_rounds", "warm_start"]
+
+
+#: A round gains on the best one so far when it misses more attacked frames or moves the attacked track
+#: this many pixels farther from the clean one (``image.patience`` counts the rounds that do not).
+_GAIN_PX = 1.0
+
+
+def stalled_rounds(history: Sequence[tuple[int, float]]) -> int:
+    """How many rounds at the end of ``history`` ((frames missed, track distance in px) per round, round
+    0 first) gained nothing on the best round before each: no more frames missed and the distance not
+    more than ``_GAIN_PX`` above the best's (the best is the largest (missed, distance) so far).
+
+    >>> stalled_rounds([(0, 0.0), (0, 0.5), (0, 0.9)]), stalled_rounds([(0, 0.0), (1, 5.0), (1, 5.5)])
+    (2, 1)
+    """
+    stalled, best = 0, None
+    for score in history:
+        if best is not None:
+            gained = score[0] > best[0] or score[1] > best[1] + _GAIN_PX
+            stalled = 0 if gained else stalled + 1
+        best = score if best is None or tuple(score) > tuple(best) else best
+    return stalled
 
 
 def _logit(p: float) -> float:
@@ -463,6 +487,7 @@ def image_attack(
             {
                 "round": round_no,
                 "missed": missed,
+                "distance_px": dist,
                 "near_candidates": sum(len(gl.touched) for gl in goals.values()),
                 "changed": signature != last_signature,
                 "wall_s": time.perf_counter() - t_round,
@@ -470,6 +495,7 @@ def image_attack(
         )
         t_round = time.perf_counter()
         score = (missed, dist)
+        stalled = stalled_rounds([(r["missed"], r["distance_px"]) for r in rounds])
         if best is None or score > best[0]:
             best = (
                 score,
@@ -481,7 +507,12 @@ def image_attack(
                     "changes": {f: v for f, v in _changes(variables, images, clean_images).items()},
                 },
             )
-        if missed == len(frames) or round_no == threat.rounds or signature == last_signature:
+        if (
+            missed == len(frames)
+            or round_no == threat.rounds
+            or signature == last_signature
+            or stalled >= threat.patience
+        ):
             break
         last_signature = signature
         # the windows fixed by the current candidates: anchors are the detector's own uint8 windows

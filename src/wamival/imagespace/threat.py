@@ -68,6 +68,10 @@ class ImageThreat:
         Rounds of (optimise the pixels with the windows fixed by the current candidates, then rerun
         the detector on the perturbed frames), >= 1; a round that changes neither the candidates near
         the target nor what the tracker associates ends the search early.
+    patience : int
+        Rounds in a row that gain nothing on the best round so far (no more attacked frames missed, the
+        track not moved 1 px farther) end the search, >= 1: an attack that makes no headway stops paying
+        for detector reruns.
     steps : int
         Gradient steps per round, >= 1.
     margin : float
@@ -82,6 +86,7 @@ class ImageThreat:
     patch_px: int = 64
     road_cell_px: int = 8
     rounds: int = 4
+    patience: int = 2
     steps: int = 20
     margin: float = 1.0
     blob_weight: float = 0.05
@@ -89,7 +94,7 @@ class ImageThreat:
     def __post_init__(self) -> None:
         if self.region not in IMAGE_REGIONS:
             raise ValueError(f"campaign: image.region must be {one_of(IMAGE_REGIONS)}, got {self.region!r}")
-        for name, low in (("patch_px", 3), ("road_cell_px", 1), ("rounds", 1), ("steps", 1)):
+        for name, low in (("patch_px", 3), ("road_cell_px", 1), ("rounds", 1), ("patience", 1), ("steps", 1)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ValueError(f"campaign: image.{name} must be an integer >= {low}, got {value!r}")
@@ -107,7 +112,7 @@ class ImageThreat:
             raise ValueError(
                 f"campaign: image must be a table ([image] with region, patch_px, ...), got {table!r}"
             )
-        known = {"region", "patch_px", "road_cell_px", "rounds", "steps", "margin", "blob_weight"}
+        known = {"region", "patch_px", "road_cell_px", "rounds", "patience", "steps", "margin", "blob_weight"}
         unknown = sorted(set(table) - known)
         if unknown:
             raise ValueError(

@@ -52,13 +52,13 @@ def budget_used(record: RunRecord) -> float | None:
 
 
 def paired_settings(window: Analysis, image: Analysis) -> list[tuple[tuple, tuple]]:
-    """(window setting, image setting) pairs of one norm at the same budget: ``255 * epsilon_0`` within
-    half a grey level of the image budget."""
+    """(window setting, image setting) pairs of one strategy and norm at the same budget: ``255 *
+    epsilon_0`` within half a grey level of the image budget."""
     return [
         (w, i)
         for w in window.settings
         for i in image.settings
-        if w[1] == i[1] and abs(255.0 * w[2] - i[2]) <= 0.5
+        if w[0] == i[0] and w[1] == i[1] and abs(255.0 * w[2] - i[2]) <= 0.5
     ]
 
 
