@@ -142,6 +142,21 @@ def _new_highs() -> highspy.Highs:
     return h
 
 
+def _run(h: highspy.Highs, left: float) -> highspy.HighsModelStatus:
+    """Solve with ``left`` seconds. HiGHS holds ``time_limit`` against the instance's run time summed over
+    all its solves, so a model re-solved across cutting-plane rounds (or Newton steps) gets its run time
+    so far plus what is left; ``left`` alone stopped later solves at once, before the search's deadline."""
+    h.setOptionValue("time_limit", float(h.getRunTime() + left))
+    h.run()
+    return h.getModelStatus()
+
+
+def _add_rows(h: highspy.Highs, a: sp.csr_matrix, b: np.ndarray) -> None:
+    """Rows ``a z <= b`` (a: CSR over every column of the model)."""
+    h.addRows(a.shape[0], np.full(a.shape[0], -highspy.kHighsInf), np.asarray(b, np.float64), a.nnz,
+              a.indptr.astype(np.int32), a.indices.astype(np.int32), a.data.astype(np.float64))
+
+
 class _WarmLP:
     """``min cost . z`` over ``lower <= z <= upper`` and rows ``A z <= b``, kept in one HiGHS model across
     the cutting-plane rounds of a linearisation: rows added to a solved model are solved again from its
@@ -165,16 +180,12 @@ class _WarmLP:
         a = sp.csr_matrix(a)
         if not with_t:
             a = sp.hstack([a, sp.csr_matrix((a.shape[0], 1))], format="csr")
-        lower = np.full(a.shape[0], -highspy.kHighsInf)
-        self.h.addRows(a.shape[0], lower, np.asarray(b, np.float64), a.nnz, a.indptr.astype(np.int32),
-                       a.indices.astype(np.int32), a.data.astype(np.float64))
+        _add_rows(self.h, a, b)
         self.n_rows += a.shape[0]
 
     def solve(self, time_limit: float) -> tuple[str, np.ndarray | None]:
         """("optimal", z), ("infeasible" | "time limit" | HiGHS's status text, None)."""
-        self.h.setOptionValue("time_limit", float(time_limit))
-        self.h.run()
-        status = self.h.getModelStatus()
+        status = _run(self.h, time_limit)
         if status == highspy.HighsModelStatus.kOptimal:
             return "optimal", np.asarray(self.h.getSolution().col_value, dtype=np.float64)
         if status in (highspy.HighsModelStatus.kInfeasible, highspy.HighsModelStatus.kUnboundedOrInfeasible):
@@ -232,9 +243,7 @@ class _LinfRowsLP:
         """Rows ``a delta <= b`` (a: (R, n))."""
         a = sp.csr_matrix(a)
         rhs = np.asarray(b, np.float64) - a @ self.shift
-        a = sp.hstack([a, sp.csr_matrix(-np.ones((a.shape[0], 1)))], format="csr")
-        self.h.addRows(a.shape[0], np.full(a.shape[0], -highspy.kHighsInf), rhs, a.nnz,
-                       a.indptr.astype(np.int32), a.indices.astype(np.int32), a.data.astype(np.float64))
+        _add_rows(self.h, sp.hstack([a, sp.csr_matrix(-np.ones((a.shape[0], 1)))], format="csr"), rhs)
         self.n_rows += a.shape[0]
 
     def _phi(self, t: float, end: float) -> tuple[str, float, float, np.ndarray]:
@@ -243,10 +252,8 @@ class _LinfRowsLP:
         if left <= 0:
             return "time limit", 0.0, 0.0, np.zeros(0)
         self.h.changeColsBounds(self.n, self._cols, np.maximum(self.lower, -t), np.minimum(self.upper, t))
-        self.h.setOptionValue("time_limit", float(left))
-        self.h.run()
+        status = _run(self.h, left)
         self.runs += 1
-        status = self.h.getModelStatus()
         if status == highspy.HighsModelStatus.kTimeLimit:
             return "time limit", 0.0, 0.0, np.zeros(0)
         if status != highspy.HighsModelStatus.kOptimal:
