@@ -55,6 +55,7 @@ __all__ = [
     "border_median",
     "footprint_mask",
     "match_illumination",
+    "MEDIAN_BLOCK_PIXELS",
     "median_uint8",
     "seen_columns",
 ]
@@ -83,8 +84,15 @@ class BackgroundResult:
     cur_from_older: np.ndarray
 
 
+MEDIAN_BLOCK_PIXELS = 1 << 18
+
+
 def median_uint8(stack: np.ndarray) -> np.ndarray:
     """Per-pixel median over axis 0 of a uint8 stack, computed in uint8.
+
+    The selection network runs on blocks of rows of at most ``MEDIAN_BLOCK_PIXELS`` pixels, so that
+    its temporaries stay in the core's cache instead of streaming full frames through memory (4.7x
+    faster on a 60 Mpx stack of five, 7x on 4 Mpx; BENCHMARKS.md "Throughput, session 4").
 
     Parameters
     ----------
@@ -95,6 +103,17 @@ def median_uint8(stack: np.ndarray) -> np.ndarray:
     ndarray of shape (H, W), uint8
         The median; for even L the mean of the two middle values rounded down.
     """
+    n, h, w = stack.shape
+    rows = max(1, MEDIAN_BLOCK_PIXELS // max(1, w))
+    if h <= rows:
+        return _median_block(stack)
+    out = np.empty((h, w), np.uint8)
+    for y0 in range(0, h, rows):
+        out[y0:y0 + rows] = _median_block(stack[:, y0:y0 + rows])
+    return out
+
+
+def _median_block(stack: np.ndarray) -> np.ndarray:
     n = stack.shape[0]
     if n == 1:
         return stack[0].copy()
@@ -292,7 +311,7 @@ def footprint_mask(shape: tuple[int, int], cur_from_olders: np.ndarray) -> np.nd
     # fill with 1/16 px fixed point; then erode one pixel so that edge pixels (half covered) drop out
     cv2.fillConvexPoly(mask, np.round(region * 16).astype(np.int32), 1, lineType=cv2.LINE_8, shift=4)
     mask = cv2.erode(mask, np.ones((3, 3), np.uint8))
-    return mask.astype(bool)
+    return mask.view(bool)  # 0 / 1 bytes: a bool view, no copy
 
 
 def match_illumination(background: np.ndarray, image: np.ndarray, valid: np.ndarray, cell: int) -> np.ndarray:

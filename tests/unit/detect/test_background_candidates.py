@@ -13,7 +13,12 @@ from wamival.detect.candidates import difference_mask, find_candidates
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 6, 7])
-def test_uint8_median_matches_numpy(n: int) -> None:
+# one block; blocks of 4 rows, the last of 1; blocks of one row
+@pytest.mark.parametrize("block_pixels", [1 << 18, 53 * 4 + 7, 1])
+def test_uint8_median_matches_numpy(n: int, block_pixels: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    from wamival.detect import background
+
+    monkeypatch.setattr(background, "MEDIAN_BLOCK_PIXELS", block_pixels)
     rng = np.random.default_rng(n)
     stack = rng.integers(0, 256, (n, 37, 53), dtype=np.uint8)
     want = np.floor(np.median(stack.astype(np.float64), axis=0)).astype(np.uint8)
