@@ -18,10 +18,10 @@ One run measures, on the same frames and under the same load:
 
 Every figure is the median of the timed frames (``--timed``, >= 5 by default) after the warm-up, with
 the min-max spread. The last line is ``full pipeline: X Mpx/s = R x the reference baseline`` for the
-last preset and precision.
+last preset and precision with the default configuration (``--variant`` legs are printed before it).
 
     python bench/detect_throughput.py [--presets default,wpafb,pan12000x10000] [--timed 5]
-        [--precisions fp32,bf16]
+        [--precisions fp32,bf16] [--variant 'registration.max_features=1000']
         [--threads 2] [--backends] [--batch-sweep]
 """
 
@@ -130,12 +130,12 @@ def gemm_rate(precision: str, size: int = 2048, repeat: int = 5) -> list[float]:
     return rates
 
 
-def run_ours(frames: list[np.ndarray], warm: int, precision: str) -> dict:
+def run_ours(frames: list[np.ndarray], warm: int, precision: str, overrides: tuple[str, ...] = ()) -> dict:
     from wamival.config import Config
     from wamival.detect.models import load_default_models
     from wamival.detect.pipeline import Detector
 
-    config = Config().with_overrides([f"cnn.precision={precision}"])
+    config = Config().with_overrides([f"cnn.precision={precision}", *overrides])
     det = Detector(config, load_default_models())
     for f in frames[:warm]:
         det.step(f)
@@ -179,12 +179,17 @@ def _central_crop(shape: tuple[int, int], max_mpx: float) -> tuple[slice, slice]
     return slice((h - ch) // 2, (h - ch) // 2 + ch), slice((w - cw) // 2, (w - cw) // 2 + cw)
 
 
-def panning_frames(width: int, height: int, n: int, step: int = 40, seed: int = 0) -> list[np.ndarray]:
+SPARSE_PER_MPX = 2.5  # one vehicle per 0.4 Mpx
+DENSE_PER_MPX = 117.0  # a real WPAFB 2009 frame: about 14,000 N_dr windows in 120 Mpx
+
+
+def panning_frames(width: int, height: int, n: int, step: int = 40, seed: int = 0,
+                   per_mpx: float = SPARSE_PER_MPX) -> list[np.ndarray]:
     """Crops of one textured ground panning ``step`` px per frame, with bright 8x4 px vehicles moving on it.
 
-    Smooth blobs plus fine detail (grey levels ~60..190) and one vehicle per 0.4 Mpx, so that every
-    stage runs (registration, the L warps, the border strips, candidates, both CNNs) on frames of any
-    size without the scene renderer (which takes minutes per 120 Mpx frame).
+    Smooth blobs plus fine detail (grey levels ~60..190) and ``per_mpx`` vehicles per Mpx, so that
+    every stage runs (registration, the L warps, the border strips, candidates, both CNNs) on frames
+    of any size without the scene renderer (which takes minutes per 120 Mpx frame).
     """
     import cv2
 
@@ -194,7 +199,8 @@ def panning_frames(width: int, height: int, n: int, step: int = 40, seed: int = 
                         interpolation=cv2.INTER_CUBIC)
     ground = np.clip(125 + 25 * coarse + rng.normal(0, 6, (height, w)).astype(np.float32), 0, 255)
     ground = ground.astype(np.uint8)
-    cars = rng.uniform([0, 0], [w - 8, height - 4], (max(50, width * height // 400_000), 2)).astype(int)
+    count = max(50, round(width * height * per_mpx / 1e6))
+    cars = rng.uniform([0, 0], [w - 8, height - 4], (count, 2)).astype(int)
     out = []
     for t in range(n):
         img = ground[:, step * t:step * t + width].copy()
@@ -392,9 +398,10 @@ def candidates_bench(width: int, height: int, repeat: int = 5) -> None:
 
 
 def _preset_frames(name: str, n: int, seed: int, make_scene) -> list[np.ndarray]:
-    if name.startswith("pan"):
-        width, height = (int(v) for v in name[3:].lower().split("x"))
-        return panning_frames(width, height, n, seed=seed)
+    for prefix, per_mpx in (("pan", SPARSE_PER_MPX), ("dense", DENSE_PER_MPX)):
+        if name.startswith(prefix):
+            width, height = (int(v) for v in name[len(prefix):].lower().split("x"))
+            return panning_frames(width, height, n, seed=seed, per_mpx=per_mpx)
     return [f.image for f in make_scene(name, seed=seed, frames=n)]
 
 
@@ -402,7 +409,12 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--presets", default="default,wpafb",
                     help="comma-separated scene presets ('' for none), or panWIDTHxHEIGHT (e.g. "
-                         "pan12000x10000: panning_frames, a WPAFB-size frame without the scene renderer)")
+                         "pan12000x10000: panning_frames, a WPAFB-size frame without the scene renderer, "
+                         f"{SPARSE_PER_MPX:g} vehicles per Mpx) or denseWIDTHxHEIGHT ({DENSE_PER_MPX:g} per "
+                         "Mpx, the N_dr windows of a real WPAFB frame)")
+    ap.add_argument("--variant", default="", metavar="KEY=VALUE[;KEY=VALUE]",
+                    help="also run the last precision with these config overrides (e.g. "
+                         "'registration.max_features=1000'), in the same run, against the same baseline")
     ap.add_argument("--timed", type=int, default=5, help="timed frames after the warm-up (the repeats)")
     ap.add_argument("--precisions", default="fp32,bf16")
     ap.add_argument("--threads", type=int, default=2)
@@ -464,12 +476,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\n{name} {frames[0].shape[1]}x{frames[0].shape[0]}: reference baseline{where}: "
               f"{spread(b_rates)} Mpx/s, {spread(base['per_frame'])} s/frame, extra "
               f"{base['mem_mb']:.0f} MB, {base['outputs']} candidates")
-        for precision in precisions:
+        legs = [(precision, ()) for precision in precisions]
+        if args.variant:
+            legs.append((precisions[-1], tuple(filter(None, args.variant.split(";")))))
+        for precision, overrides in legs:
+            label = precision + "".join(f" {o}" for o in overrides)
             gemm = gemm_rate(precision)
-            ours = run_ours(frames, warm, precision)
+            ours = run_ours(frames, warm, precision, overrides)
             rates = [mpx / s for s in ours["per_frame"]]
             rate = float(np.median(rates))
-            print(f"  wamival {precision}: {spread(rates)} Mpx/s, {spread(ours['per_frame'])} s/frame, "
+            print(f"  wamival {label}: {spread(rates)} Mpx/s, {spread(ours['per_frame'])} s/frame, "
                   f"{rate / b_rate:.1f} x the baseline, extra {ours['mem_mb']:.0f} MB, {ours['outputs']} "
                   "detections")
             total = sum(float(np.median(v)) for v in ours["stages"].values())
@@ -487,7 +503,7 @@ def main(argv: list[str] | None = None) -> int:
                     continue
                 gf = flop[net] * n / seconds / 1e9
                 print(f"    N_{net}: {n} windows, {gf:.1f} GFLOP/s = {100 * gf / g:.0f} % of the GEMM rate")
-            summary.append((name, precision, rate, rate / b_rate))
+            summary.append((name, label, rate, rate / b_rate))
         ours_med, np_med = median_bench(frames[0].shape)
         print(f"  median of 5 frames: uint8 network {spread([1e3 * t for t in ours_med])} ms, np.median "
               f"of the float stack {1e3 * np_med:.0f} ms ({np_med / float(np.median(ours_med)):.0f}x)")
@@ -495,9 +511,9 @@ def main(argv: list[str] | None = None) -> int:
     if not summary:  # --presets "": only the optional measurements above
         return 0
     print()
-    for name, precision, rate, ratio in summary:
-        print(f"{name} {precision} full pipeline: {rate:.2f} Mpx/s = {ratio:.1f} x the reference baseline")
-    name, precision, rate, ratio = summary[-1]
+    for name, label, rate, ratio in summary:
+        print(f"{name} {label} full pipeline: {rate:.2f} Mpx/s = {ratio:.1f} x the reference baseline")
+    name, label, rate, ratio = [leg for leg in summary if " " not in leg[1]][-1]  # the defaults
     print(f"full pipeline: {rate:.2f} Mpx/s = {ratio:.1f} x the reference baseline")
     return 0
 
