@@ -21,6 +21,7 @@ frames they map; composition is ``cur_from_older = cur_from_prev @ prev_from_old
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -108,9 +109,14 @@ def _match(des_prev: np.ndarray, des_cur: np.ndarray, config: RegistrationConfig
 
     Binary (ORB) descriptors go through :func:`two_nearest_hamming`, the same nearest and second
     nearest distances as OpenCV's brute-force ``knnMatch`` (so the same pairs, in the same order),
-    about twice as fast; SIFT descriptors through ``cv2.BFMatcher`` with the L2 norm.
+    2.7x as fast, when OpenMP's threads sleep at barriers (``OMP_WAIT_POLICY=PASSIVE``, as the
+    ``wamival`` CLI and the benches set it); under OpenMP's spinning default its threads and
+    OpenCV's competed for the cores and the int8 product was slower than OpenCV's matcher (0.7x in
+    the same run; BENCHMARKS.md, "Throughput, session 4"), so that case, and SIFT descriptors (L2),
+    use ``cv2.BFMatcher``.
     """
-    if config.features == "sift" or not _HAS_INT_MM:
+    int8 = _HAS_INT_MM and os.environ.get("OMP_WAIT_POLICY", "").upper() == "PASSIVE"
+    if config.features == "sift" or not int8:
         knn = cv2.BFMatcher(cv2.NORM_L2 if config.features == "sift" else cv2.NORM_HAMMING).knnMatch(
             des_prev, des_cur, k=2)
         pairs = [(m[0].queryIdx, m[0].trainIdx) for m in knn

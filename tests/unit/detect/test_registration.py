@@ -160,8 +160,16 @@ def test_two_nearest_hamming_is_the_brute_force(q_count: int, t_count: int, chun
     np.testing.assert_array_equal(second, ordered[:, 1] if t_count > 1 else np.inf)
 
 
-def test_orb_matches_are_opencvs_brute_force_knn_matches() -> None:
+@pytest.mark.parametrize("wait_policy", ["PASSIVE", "ACTIVE"])  # the int8 product, then OpenCV's matcher
+def test_orb_matches_are_opencvs_brute_force_knn_matches(wait_policy: str,
+                                                         monkeypatch: pytest.MonkeyPatch) -> None:
     """The pairs passing the ratio test, in order, as OpenCV's ``BFMatcher(NORM_HAMMING)`` gives them."""
+    from wamival.detect import registration
+
+    monkeypatch.setenv("OMP_WAIT_POLICY", wait_policy)
+    used = []
+    product = registration.two_nearest_hamming
+    monkeypatch.setattr(registration, "two_nearest_hamming", lambda q, t: used.append(1) or product(q, t))
     config = RegistrationConfig()
     prev = texture((480, 640), seed=8)
     cur = cv2.warpPerspective(prev, np.array([[1.0, 0.01, 4.0], [-0.01, 1.0, -2.0], [0, 0, 1.0]]), (640, 480))
@@ -172,3 +180,4 @@ def test_orb_matches_are_opencvs_brute_force_knn_matches() -> None:
     assert len(want) > 100
     np.testing.assert_array_equal(got, np.array(want).reshape(-1, 2))
     assert len(_match(des_prev, des_cur[:1], config)) == 0  # one train descriptor: no second nearest
+    assert bool(used) == (wait_policy == "PASSIVE")
