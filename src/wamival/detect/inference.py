@@ -24,7 +24,13 @@ throughput, session 3"): the oneDNN chain against eager autocast, TorchScript fr
 ``torch.compile`` (inductor with weight freezing, which emits the same fused oneDNN calls). It was
 equal on N_dr and at most 1.3x faster on N_lp (overlapping spreads), compiles for 7-67 s per network
 and batch shape (the number of candidates changes every frame), needs a C++ compiler at run time,
-and every worker process would pay that again, so it was not kept.
+and every worker process would pay that again, so it was not kept. ONNX Runtime (fp32; its CPU
+provider has no bfloat16 convolutions) and OpenVINO (fp32 and bf16) on the same folded networks,
+measured in session 4 (BENCHMARKS.md): at the package's batch sizes OpenVINO bf16 was 1.07-1.31x
+slower than the oneDNN chain; at its best batch (256) it ran N_lp 1.12-1.28x faster than the chain at
+its default (16 windows), 1-2 % of a frame; ONNX Runtime fp32 at its best batch was 1.4-2.3x faster
+than the trained fp32 network, but not bit-equal to it (6.6e-7), and fp32 is the unchanged reference.
+Neither was kept (a second runtime and a model export for at most a few per cent of a frame).
 
 >>> import numpy as np
 >>> from wamival.detect.cnn import DetectionRefinementNet, LocationPredictionNet
