@@ -99,8 +99,10 @@ EQUIVALENT: tuple[tuple[str, str], ...] = (
     (r"/ np\.sign\(|cross / sign", "dividing by a sign of +-1 is multiplying by it"),
     (r"if len\(d\) == 0 and len\(t\) == 0:", "the assignment of an empty side is empty too"),
     (r"np\.sign\(h\[2, 2\] or 2\.0\)", "the sign of 2.0 is the sign of 1.0"),
-    (r"dtype=None\)|, \)$|, \)\)$|\], \),$",
-     "a float array's default dtype, or a default argument spelled out"),
+    # a call's last argument dropped (``f(a, b, )``) is judged one by one: the dropped argument is often
+    # not the callee's default (an engine's own norms, an error message's name), which a blanket rule
+    # counted as equivalent until session 4
+    (r"dtype=None\)", "a float array's default dtype"),
     (r"strict=(True|None)\)|cur_from_older, \)\)", "zip of two sequences of equal length"),
     (r"reshape\(-2", "NumPy takes any negative size as the unknown one"),
     (r"1e6 - dist|1000001\.0 \+ dist", "the gate penalty only has to exceed every real distance"),

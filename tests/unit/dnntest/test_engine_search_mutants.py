@@ -16,6 +16,7 @@ unchecked, each judged without the code under test:
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -406,3 +407,15 @@ def test_the_lp_engine_searches_on_one_thread_and_restores_the_count() -> None:
         assert torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(before)
+
+
+@pytest.mark.parametrize(("engine", "norm"), [(LPEngine(), "l2"), (LPEngine(), "l0"), (L0Engine(), "linf"),
+                                              (GradientEngine(), "l0")])
+def test_an_engine_refuses_a_norm_it_does_not_search(engine, norm: str) -> None:
+    """Every norm of the vocabulary, but not one the engine declares: a clear error naming its norms."""
+    wrapper = _linear([1.0, 1.0], -1.1)
+    crit = NeuronCoverage(wrapper)
+    allowed = re.escape(str(engine.norms))
+    with pytest.raises(ValueError, match=f"^norm must be one of {allowed} for this engine, got '{norm}'$"):
+        engine.search(wrapper, crit, crit.conditions()[0], np.full(2, 0.5, np.float32), norm=norm,
+                      epsilon=1.0)
