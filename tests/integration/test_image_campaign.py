@@ -341,3 +341,39 @@ def test_rounds_end_by_the_rules_and_after_patience_rounds_without_gain(
                 best_missed, best_dist = r["missed"], r["distance_px"]
         assert stops(i, stalled) == (i == len(rounds) - 1), (i, rounds)
     assert any(r["missed"] < 2 for r in rounds)
+
+
+def test_an_attack_on_frames_with_a_clean_frame_between_is_reproduced(image_campaign: Path, scene_dir: Path,
+                                                                        tmp_path: Path) -> None:
+    """Frames 8 and 10 attacked, 9 left clean (a schedule of the search): the detector runs over 9 too,
+    and the written frames reproduce the attacked track bit for bit."""
+    import dataclasses
+
+    import torch
+
+    from wamival.config import Config
+    from wamival.detect.models import resolve_models
+    from wamival.imagespace.attack import image_attack
+    from wamival.imagespace.realise import reproduce_track, write_attack_scene
+    from wamival.imagespace.threat import ImageThreat
+    from wamival.scene.directory import open_scene
+    from wamival.validate.replay import ReplayCache
+
+    torch.set_num_threads(1)
+    config = Config()
+    config = dataclasses.replace(config, track=dataclasses.replace(config.track, max_steps=9),
+                                 validate=dataclasses.replace(config.validate, steps=9),
+                                 cnn=dataclasses.replace(config.cnn, threads=1))
+    cache = ReplayCache.load(image_campaign / "cache", config=config)
+    scene = open_scene(scene_dir)
+    models = resolve_models(None, config.cnn)
+    attack = image_attack(cache, scene, 10, [10, 8], models=models, config=config,
+                          threat=ImageThreat(region="patch", patch_px=48, rounds=2, steps=8), norm="linf",
+                          budget=40.0, strategy={8: "miss", 10: "decoy"})
+    assert set(attack.frames) <= {8, 10} and attack.frames, attack.rounds
+    assert 9 in attack.detections and set(attack.boxes) == {8, 10}
+    directory = write_attack_scene(scene, tmp_path / "attack", attack.frames, attack.track, config=config,
+                                   last_frame=cache.last_frame, start_frame=cache.start_frame, target=10,
+                                   info={})
+    reproduced = reproduce_track(directory, config=config, models=models)
+    np.testing.assert_array_equal(reproduced.xy, attack.track.xy)

@@ -26,7 +26,7 @@ Example::
     attack_budgets = [0.1]       # validate.attack_budget: budgets epsilon_0 (> 0; <= 1 under l0)
     thresholds = [50.0]          # validate.threshold: E, in the unit of the chosen distance
     # with threat = "image" the budgets are grey levels of the uint8 frames (wamival.imagespace.threat),
-    # and an [image] table sets the region (frame | patch | road), patch_px, rounds, steps, ...
+    # and an [image] table sets the region (frame | patch | road), patch_px, rounds, patience, steps, ...
 
 A campaign is its own keys (``scene``, ``models``, ``targets``, ``start_frame``, ``seed``,
 ``trackers``), the
