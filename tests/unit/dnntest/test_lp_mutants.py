@@ -357,3 +357,65 @@ def test_the_engines_defaults_and_its_lp_row_counts() -> None:
     with pytest.raises(ValueError, match="^slp_method must be one of highs, highs-ds, highs-ipm, parametric, "
                                          "got 'simplex'$"):
         LPEngine(slp_method="simplex")
+
+
+def test_a_search_leaves_stdout_and_stderr_where_they_were(capfd) -> None:
+    """HiGHS's banner is sent to /dev/null while each solver is made; the process's file descriptors 1
+    and 2 point where they did before."""
+    import os
+
+    net = nn.Sequential(nn.Linear(2, 1), nn.ReLU())
+    wrapper = ModelWrapper(net.eval(), input_shape=(2,))
+    crit = NeuronCoverage(wrapper)
+    for slp in ("parametric", "highs-ipm"):
+        engine = LPEngine(exact_share=0.0, slp_method=slp)
+        engine.search(wrapper, crit, crit.conditions()[0], np.full(2, 0.5, np.float32), norm="linf",
+                      epsilon=0.3)
+    os.write(1, b"to stdout\n")
+    os.write(2, b"to stderr\n")
+    out, err = capfd.readouterr()
+    assert out == "to stdout\n" and err == "to stderr\n"
+
+
+def test_per_map_conditions_with_the_exact_phase_alone_run_it() -> None:
+    """Per-map conditions skip the exact phase unless it is all there is (exact_share = 1): then it runs,
+    and out of reach it names the seed's pattern; with the default share the sequential phase runs."""
+    from test_engines import _two_map_net
+
+    wrapper = ModelWrapper(_two_map_net(), input_shape=(1, 2, 2))
+    crit = make_criterion("ss", wrapper, granularity="feature")
+    (cond,) = crit.conditions()
+    x0 = np.full((1, 2, 2), 0.45, np.float32)
+    exact = LPEngine(exact_share=1.0).search(wrapper, crit, cond, x0, norm="linf", epsilon=0.05)
+    assert exact.candidate is None and "under the seed's activation pattern" in exact.reason
+    both = LPEngine().search(wrapper, crit, cond, x0, norm="linf", epsilon=0.05)
+    assert both.candidate is None and "sequential LP" in both.reason
+
+
+def test_a_seed_just_below_the_range_is_a_valid_start_of_the_sequential_phase() -> None:
+    """The input check allows a seed 1e-6 outside the range; the sequential LP's box still holds 0 (the
+    seed itself), so x0 + x1 > 1.2 from (-5e-7, 0.7) is found (element 0 up by 0.5)."""
+    net = nn.Sequential(nn.Linear(2, 1), nn.ReLU())
+    with torch.no_grad():
+        net[0].weight.fill_(1.0)
+        net[0].bias.fill_(0.0)
+    wrapper = ModelWrapper(net.eval(), input_shape=(2,))
+    crit = NeuronCoverage(wrapper, threshold=1.2)
+    res = LPEngine(exact_share=0.0).search(wrapper, crit, crit.conditions()[0],
+                                           np.array([-5e-7, 0.7], np.float32), norm="linf", epsilon=0.6)
+    assert res.reason == "ok" and float(res.candidate.sum()) > 1.2
+
+
+def test_the_parametric_lp_counts_its_solves_and_keeps_to_its_clock() -> None:
+    import scipy.sparse as sp
+
+    from wamival.dnntest.engines.lp import _LinfRowsLP
+
+    x0 = np.full(3, 0.5)
+    lp = _LinfRowsLP(0.0 - x0, 1.0 - x0, np.zeros(3), 0.4)
+    lp.add_rows(sp.csr_matrix(np.array([[-1.0, -1.0, -1.0]])), np.array([-1.8]))  # sum(x') >= 1.8
+    assert lp.solve(1e-9) == ("time limit", None)
+    lp = _LinfRowsLP(0.0 - x0, 1.0 - x0, np.zeros(3), 0.4)
+    lp.add_rows(sp.csr_matrix(np.array([[1.0, 1.0, 1.0]])), np.array([2.0]))  # met at the seed: one solve
+    status, z = lp.solve(10.0)
+    assert status == "optimal" and z[-1] == 0.0 and lp.runs == 1

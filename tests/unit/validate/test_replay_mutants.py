@@ -227,3 +227,45 @@ def test_a_cache_is_built_from_the_frames_it_needs_and_records_what_it_was_built
         build_cache(scene, tmp_path / "d", config=config, models=models, start_frame=3, steps=13,
                     start_points=points, show_progress=False)
     assert not (tmp_path / "d").exists()
+
+
+def test_a_records_flags_are_read_back(tiny_replay, tmp_path) -> None:
+    import dataclasses
+
+    record = tiny_replay.cache.record(tiny_replay.cache.start_frame + 1)
+    flagged = dataclasses.replace(record, detections=dataclasses.replace(
+        record.detections, flags=("registration_failed", "few_matches")))
+    save_record(flagged, tmp_path / "r.npz")
+    assert load_record(tmp_path / "r.npz").detections.flags == ("registration_failed", "few_matches")
+    assert load_detections(tmp_path / "r.npz").flags == ("registration_failed", "few_matches")
+
+
+@pytest.mark.parametrize("net", ["dr", "lp"])
+def test_a_replayed_window_runs_on_the_configured_precision(tiny_replay, net: str) -> None:
+    """With cnn.precision = bf16 the replaced window's output is the bf16 network's (which differs from
+    the fp32 one on that window), the other windows keep their stored outputs."""
+    from wamival.detect.pipeline import replay_detections, run_dr, run_lp
+    from wamival.validate.replay import replay_frame
+
+    config = tiny_replay.config.with_overrides(["cnn.precision=bf16"])
+    cache, models = tiny_replay.cache, tiny_replay.models
+    source = "direct" if net == "dr" else "regressed"
+    record, index = next((r, d.candidate if net == "dr" else d.window)
+                         for r in map(cache.record, cache.frames) for d in r.detections.detections
+                         if d.source == source)
+    windows = record.dr_windows if net == "dr" else record.lp_windows
+    run = run_dr if net == "dr" else run_lp
+    window = windows[index]  # the clean window: its detection's score is the network's output
+    bf16, fp32 = run(models, window[None], config.cnn), run(models, window[None], tiny_replay.config.cnn)
+    assert not np.array_equal(bf16, fp32)
+    got = replay_frame(record, {net: {index: window}}, models=models, config=config)
+    if net == "dr":
+        prob = record.dr_prob.copy()
+        prob[index] = bf16[0]
+        want = replay_detections(record, config=config, dr_prob=prob)
+    else:
+        heat = record.lp_heatmaps.copy()
+        heat[index] = bf16[0]
+        want = replay_detections(record, config=config, lp_heatmaps=heat)
+    assert same_detections(got, want)
+    assert not same_detections(got, record.detections)  # the fp32 outputs would give the clean ones
