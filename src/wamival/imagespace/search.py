@@ -10,6 +10,12 @@ track is the plain detector's and tracker's on the written frames. An action who
 attack left unchanged is no attack and is dropped, as the window model drops an action that perturbs
 nothing.
 
+In ``search.json`` (:func:`wamival.search.target.result_document`) a schedule lists one entry per
+attacked frame: ``net`` is ``"image"``, ``window`` -1, ``goal`` the action's strategy, ``linf`` and
+``l2`` the frame's change in grey levels divided by 255, ``l0`` the changed fraction of its patch;
+``engine`` is ``"image-pgd"``, ``attack_budget`` the budget in grey levels (pixels under L_0),
+``perturbation_searches`` the image attacks run, and ``threat``, ``image`` and ``attack_dir`` are added.
+
 Cost: each schedule evaluated is one image attack (seconds to minutes on a 2048x2048 scene), where the
 window model's costs a tracker replay; limit the attackable steps (``--first-step``, ``--last-step``),
 K and the strategies, and prefer ``--method greedy``. :meth:`ImageScheduleEvaluator.write_attack`
