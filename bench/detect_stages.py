@@ -3,15 +3,16 @@
 
 Each stage function is taken twice: from the working tree, and from ``--against REV`` (its module's
 source at that git revision, loaded beside the current package). Both run on the same inputs, captured
-from the front end on frames of the default preset (seed 7) or on ``panning_frames``; their results
+from the front end on frames of a scene preset (seed 7) or on ``panning_frames``; their results
 must be equal (else the bench stops), and they are timed in rounds (each side once per round, so a
 change of load hits both): the median of ``--repeats`` rounds after a warm-up call, with the spread,
 and the ratio with its spread from the extremes.
 
 Stages: the border strips (``border_median``), the uint8 median of the L aligned frames
-(``median_uint8``), the coarse ORB matching (``_match``).
+(``median_uint8``), the coarse ORB matching (``_match``), the labelling of the candidates' mask
+(``connected_components``).
 
-    python bench/detect_stages.py --against fd40085~3 [--frame 2048x2048] [--repeats 7]
+    python bench/detect_stages.py --against fd40085~3 [--frames default|panWxH|denseWxH] [--repeats 7]
 """
 
 from __future__ import annotations
@@ -80,8 +81,8 @@ def captured_front_end(frames: list[np.ndarray]):
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--against", required=True, help="the git revision to compare with (e.g. a commit)")
-    ap.add_argument("--frame", default="", metavar="WxH",
-                    help="panning_frames of this size instead of the default preset's frames")
+    ap.add_argument("--frames", default="default", metavar="PRESET",
+                    help="a scene preset, or panWxH / denseWxH (bench/detect_throughput.py's panning frames)")
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args(argv)
@@ -91,21 +92,19 @@ def main(argv: list[str] | None = None) -> int:
     import cv2
     import torch
 
-    from detect_throughput import panning_frames
-    from wamival.detect import background, registration
+    from detect_throughput import _preset_frames
+    from wamival.detect import background, candidates, registration
 
     torch.set_num_threads(args.threads)
     cv2.setNumThreads(args.threads)
-    if args.frame:
-        width, height = (int(v) for v in args.frame.lower().split("x"))
-        frames = panning_frames(width, height, 8)
-    else:
-        from wamival.scene.synthetic import make_scene
+    from wamival.scene.synthetic import make_scene
 
-        frames = [f.image for f in make_scene("default", seed=7, frames=8)]
+    frames = _preset_frames(args.frames, 8, 7, make_scene)
     config, r, prev, cur = captured_front_end(frames)
     old_bg = module_at(args.against, "src/wamival/detect/background.py", "old_background")
     old_reg = module_at(args.against, "src/wamival/detect/registration.py", "old_registration")
+    old_cand = module_at(args.against, "src/wamival/detect/candidates.py", "old_candidates")
+    mask = candidates.difference_mask(frames[-1], r.background, r.valid, config=config.candidates)
     valid0 = background.footprint_mask(r.background.shape, r.cur_from_older)
     median0 = background.median_uint8(r.aligned)
     outside = int((~valid0).sum())
@@ -124,6 +123,8 @@ def main(argv: list[str] | None = None) -> int:
         f"ORB matching ({len(prev.xy)} x {len(cur.xy)} descriptors)": (
             lambda: old_reg._match(prev.descriptors, cur.descriptors, config.registration),
             lambda: registration._match(prev.descriptors, cur.descriptors, config.registration)),
+        f"labelling the candidates' mask ({len(candidates.connected_components(mask)[0])} blobs)": (
+            lambda: old_cand.connected_components(mask), lambda: candidates.connected_components(mask)),
     }
     shape = frames[0].shape
     print(f"front-end stages, {shape[1]}x{shape[0]} frame, {args.against} against the working tree, "

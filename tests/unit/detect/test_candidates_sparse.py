@@ -1,4 +1,5 @@
-"""Labelling only the occupied rows and columns gives exactly OpenCV's labelling of the full mask."""
+"""Run-based labelling gives exactly OpenCV's labelling of the mask: the same blobs, statistics, centroids
+and order (``cv2.connectedComponentsWithStats`` is the judge, on its own threads for large masks)."""
 
 from __future__ import annotations
 
@@ -51,3 +52,33 @@ def test_empty_and_dense_masks(fill: float) -> None:
     mask = (np.random.default_rng(3).random((120, 130)) < fill).astype(np.uint8)
     for got, want in zip(connected_components(mask), _full(mask), strict=True):
         np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_random_masks_of_any_density_and_shape(seed: int) -> None:
+    """Noise of 2 % to 70 % (some dilated into touching shapes), frames down to one row or column."""
+    rng = np.random.default_rng(1000 + seed)
+    h, w = int(rng.integers(1, 90)), int(rng.integers(1, 110))
+    mask = (rng.random((h, w)) < rng.choice([0.02, 0.1, 0.3, 0.5, 0.7])).astype(np.uint8)
+    if seed % 3 == 0:
+        mask = cv2.dilate(mask, np.ones((2, 2), np.uint8))
+    mask[mask > 0] = rng.integers(1, 256)  # any nonzero value is foreground
+    for got, want in zip(connected_components(mask), _full(mask), strict=True):
+        np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("shape", [(2048, 2048), (1537, 2301)])
+def test_large_masks_against_opencvs_parallel_labelling(shape: tuple[int, int]) -> None:
+    """Thousands of blobs on a frame large enough for OpenCV to label it in stripes on its threads."""
+    rng = np.random.default_rng(shape[1])
+    mask = cv2.dilate((rng.random(shape) < 0.004).astype(np.uint8), np.ones((3, 3), np.uint8))
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(2)
+    try:
+        want = _full(mask)
+    finally:
+        cv2.setNumThreads(threads)
+    got = connected_components(mask)
+    assert len(want[0]) > 5000
+    for a, b in zip(got, want, strict=True):
+        np.testing.assert_array_equal(a, b)
