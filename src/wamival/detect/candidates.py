@@ -4,13 +4,20 @@ P_bc = {(x, y) : |I_bg(x, y) - a_t(x, y)| > delta_bc} on valid pixels, then an o
 isolated noise pixels) and optionally a closing (joins a vehicle split by a dark stripe), then 8-connected
 components; blobs outside [min_area, max_area] pixels are dropped.
 
-The foreground is a small fraction of a frame (under 1 % of a default-preset or a dense WPAFB-size
-mask), so :func:`connected_components` labels runs, not pixels: the mask's runs of foreground pixels
-along each row, joined to the runs of the row above that touch them (8-connectivity), grouped as the
-connected components of that graph. It gives exactly what ``cv2.connectedComponentsWithStats`` gives
-(the same statistics and centroids, the blobs in its order: by the first 2x2 block of the blob in a
-raster scan of 2x2 blocks, the order of OpenCV's block-based labelling), without writing a 4-byte
-label for every pixel; 2.9x faster on a default-preset mask (BENCHMARKS.md, "Throughput, session 4").
+The foreground is a small fraction of a frame, and labelling the whole frame writes a 4-byte label
+for every pixel. :func:`connected_components` gives exactly what ``cv2.connectedComponentsWithStats``
+gives (the same statistics and centroids, the blobs in its order) in one of two ways:
+
+- **sparse** masks (a WPAFB-size mask with a few hundred blobs): OpenCV labels only the rows and
+  columns that hold foreground, with each run of empty lines between them cut to one or two lines (an
+  even number removed, so OpenCV's 2x2-block scan meets the pixels in the same order), and the blobs
+  are mapped back;
+- **dense** ones (every row and column occupied: a default-preset frame, a dense WPAFB-size frame):
+  the runs of foreground pixels along each row are joined to the runs of the row above that touch
+  them (8-connectivity) and grouped as the connected components of that graph; the statistics come
+  from the runs, and the blobs are ordered by their first 2x2 block in a raster scan of 2x2 blocks,
+  the order of OpenCV's block-based labelling (3.4x faster on a default-preset mask, 3.5x on a dense
+  12000x10000 one; BENCHMARKS.md, "Throughput, session 4").
 """
 
 from __future__ import annotations
@@ -53,6 +60,20 @@ def difference_mask(image: np.ndarray, background: np.ndarray, valid: np.ndarray
     return mask
 
 
+def _kept_lines(occupied: np.ndarray) -> np.ndarray:
+    """Indices of the lines to keep: every occupied one, and of each run of empty lines 1 (odd run) or 2."""
+    n = occupied.size
+    keep = occupied.copy()
+    empty = np.flatnonzero(~occupied)
+    if empty.size:
+        starts = empty[np.concatenate([[True], np.diff(empty) > 1])]
+        ends = empty[np.concatenate([np.diff(empty) > 1, [True]])] + 1
+        keep[starts] = True
+        even = (ends - starts) % 2 == 0
+        keep[np.minimum(starts[even] + 1, n - 1)] = True
+    return np.flatnonzero(keep)
+
+
 def connected_components(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """8-connected foreground blobs of a mask, as ``cv2.connectedComponentsWithStats`` gives them.
 
@@ -68,6 +89,26 @@ def connected_components(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     centroids : ndarray of shape (B, 2), float64
         Per blob (x, y).
     """
+    rows = _kept_lines(mask.any(axis=1))
+    cols = _kept_lines(mask.any(axis=0))
+    if rows.size * cols.size > mask.size // 4:  # dense foreground: cutting the empty lines saves little
+        return _label_runs(mask)
+    small = np.ascontiguousarray(mask[np.ix_(rows, cols)])
+    n, _, stats, centroids = cv2.connectedComponentsWithStats(small, connectivity=8, ltype=cv2.CV_32S)
+    stats, centroids = stats[1:n].copy(), centroids[1:n]
+    # no empty line lies inside a blob's extent, so each blob moves by one whole-pixel offset
+    left = cols[stats[:, cv2.CC_STAT_LEFT]]
+    top = rows[stats[:, cv2.CC_STAT_TOP]]
+    area = stats[:, cv2.CC_STAT_AREA].astype(np.float64)
+    # OpenCV's centroid is (sum of coordinates) / area; recover the integer sums and shift them
+    sum_x = np.rint(centroids[:, 0] * area) + (left - stats[:, cv2.CC_STAT_LEFT]) * area
+    sum_y = np.rint(centroids[:, 1] * area) + (top - stats[:, cv2.CC_STAT_TOP]) * area
+    stats[:, cv2.CC_STAT_LEFT], stats[:, cv2.CC_STAT_TOP] = left, top
+    return stats, np.stack([sum_x / area, sum_y / area], axis=1).reshape(-1, 2)
+
+
+def _label_runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`connected_components` of a whole mask from its runs of foreground pixels."""
     h, w = mask.shape
     # one zero byte before the first row and after every row, so that runs never join across rows
     line = w + 1

@@ -1,5 +1,6 @@
-"""Run-based labelling gives exactly OpenCV's labelling of the mask: the same blobs, statistics, centroids
-and order (``cv2.connectedComponentsWithStats`` is the judge, on its own threads for large masks)."""
+"""Both ways of labelling (OpenCV on the occupied lines of a sparse mask; runs joined row to row on a
+dense one) give exactly OpenCV's labelling of the whole mask: the same blobs, statistics, centroids and
+order (``cv2.connectedComponentsWithStats`` is the judge, on its own threads for large masks)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,9 @@ import cv2
 import numpy as np
 import pytest
 
-from wamival.detect.candidates import connected_components
+from wamival.detect.candidates import _label_runs, connected_components
+
+LABELLERS = [connected_components, _label_runs]
 
 
 def _full(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -24,38 +27,42 @@ def _sparse_mask(rng: np.random.Generator, h: int, w: int, blobs: int) -> np.nda
     return mask
 
 
+@pytest.mark.parametrize("label", LABELLERS)
 @pytest.mark.parametrize("seed", range(12))
-def test_sparse_masks_give_the_same_blobs_order_and_statistics(seed: int) -> None:
+def test_sparse_masks_give_the_same_blobs_order_and_statistics(seed: int, label) -> None:
     rng = np.random.default_rng(seed)
     h, w = int(rng.integers(200, 700)), int(rng.integers(200, 700))
     mask = _sparse_mask(rng, h, w, int(rng.integers(1, 60)))
     want_stats, want_centroids = _full(mask)
-    stats, centroids = connected_components(mask)
+    stats, centroids = label(mask)
     np.testing.assert_array_equal(stats, want_stats)
     np.testing.assert_array_equal(centroids, want_centroids)
 
 
-def test_blobs_on_the_frame_edges_and_one_line_apart() -> None:
+@pytest.mark.parametrize("label", LABELLERS)
+def test_blobs_on_the_frame_edges_and_one_line_apart(label) -> None:
     mask = np.zeros((300, 400), np.uint8)
     mask[0, 0] = mask[299, 399] = mask[0, 399] = mask[299, 0] = 1
     mask[100:103, 50:53] = 1
     mask[104:106, 50:53] = 1  # one empty row between: two blobs
     mask[106, 53] = 1  # diagonal neighbour of the second: the same blob
     mask[200, 200:204] = mask[201, 204] = 1  # diagonal across a column step
-    for got, want in zip(connected_components(mask), _full(mask), strict=True):
+    for got, want in zip(label(mask), _full(mask), strict=True):
         np.testing.assert_array_equal(got, want)
-    assert len(connected_components(mask)[0]) == 7
+    assert len(label(mask)[0]) == 7
 
 
+@pytest.mark.parametrize("label", LABELLERS)
 @pytest.mark.parametrize("fill", [0.0, 0.5])
-def test_empty_and_dense_masks(fill: float) -> None:
+def test_empty_and_dense_masks(fill: float, label) -> None:
     mask = (np.random.default_rng(3).random((120, 130)) < fill).astype(np.uint8)
-    for got, want in zip(connected_components(mask), _full(mask), strict=True):
+    for got, want in zip(label(mask), _full(mask), strict=True):
         np.testing.assert_array_equal(got, want)
 
 
+@pytest.mark.parametrize("label", LABELLERS)
 @pytest.mark.parametrize("seed", range(40))
-def test_random_masks_of_any_density_and_shape(seed: int) -> None:
+def test_random_masks_of_any_density_and_shape(seed: int, label) -> None:
     """Noise of 2 % to 70 % (some dilated into touching shapes), frames down to one row or column."""
     rng = np.random.default_rng(1000 + seed)
     h, w = int(rng.integers(1, 90)), int(rng.integers(1, 110))
@@ -63,7 +70,7 @@ def test_random_masks_of_any_density_and_shape(seed: int) -> None:
     if seed % 3 == 0:
         mask = cv2.dilate(mask, np.ones((2, 2), np.uint8))
     mask[mask > 0] = rng.integers(1, 256)  # any nonzero value is foreground
-    for got, want in zip(connected_components(mask), _full(mask), strict=True):
+    for got, want in zip(label(mask), _full(mask), strict=True):
         np.testing.assert_array_equal(got, want)
 
 
