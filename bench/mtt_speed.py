@@ -20,7 +20,8 @@ Its hypothesiser pairs every track with every detection in Python, so it runs on
 per-frame time is reported, not an extrapolation).
 
 ``--set track.KEY=VALUE`` (repeatable) sets the multi-target tracker's keys, e.g. ``--set
-track.multi_motion=imm``; where a key has no Stone Soup counterpart (the IMM, the joint assignment) the
+track.multi_motion=imm``; where a key has no Stone Soup counterpart (the IMM, the joint assignment, the
+look-ahead) the
 baseline is Stone Soup's nearest tracker, and the output says so. ``--without-stone-soup`` times only the
 wamival tracker (a second configuration in the same session, back to back).
 
@@ -95,9 +96,9 @@ def _wpafb_stream(
 def _time_ours(frames: list[FrameDetections], config: TrackConfig) -> tuple[np.ndarray, list[int], list[int]]:
     tracker = MultiTargetTracker(config)
     times, live, confirmed = [], [], []
-    for fd in frames:
+    for n, fd in enumerate(frames):
         t = time.perf_counter()
-        out = tracker.step(fd)
+        out = tracker.step(fd, frames[n + 1 : n + 1 + config.multi_lookahead])
         times.append(time.perf_counter() - t)
         live.append(len(out))
         confirmed.append(int(out.confirmed.sum()))
@@ -151,13 +152,16 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     config = Config().with_overrides(["track.tracker=multi", *args.overrides]).track
-    # Stone Soup has no IMM and no joint confirmed + tentative assignment: its baseline is then the
-    # nearest tracker it has (constant velocity, confirmed tracks first), said so in the output
-    ss_config = dataclasses.replace(config, multi_motion="cv", multi_association="confirmed_first")
+    # Stone Soup has no IMM, no joint confirmed + tentative assignment and no multi-frame assignment: its
+    # baseline is then the nearest tracker it has (constant velocity, confirmed tracks first, one frame at
+    # a time), said so in the output
+    ss_config = dataclasses.replace(config, multi_motion="cv", multi_association="confirmed_first",
+                                    multi_lookahead=0)
     print(f"multi-target tracker: {', '.join(f'{k}={v}' for k, v in vars(config).items())}")
     if ss_config != config:
-        print("Stone Soup baseline: the same keys but multi_motion=cv, multi_association=confirmed_first "
-              "(Stone Soup has no IMM; its MultiMeasurementInitiator associates confirmed tracks first)")
+        print("Stone Soup baseline: the same keys but multi_motion=cv, multi_association=confirmed_first, "
+              "multi_lookahead=0 (Stone Soup has no IMM and no multi-frame assignment; its "
+              "MultiMeasurementInitiator associates confirmed tracks first)")
     print(
         f"machine: {platform.machine()}, {platform.python_implementation()} {platform.python_version()}, "
         f"numpy {np.__version__}; shared 2-core container (figures noisy)"

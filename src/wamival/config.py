@@ -250,7 +250,7 @@ class TrackConfig:
     multi_gate: float = 3.0
     init_velocity_std: float = 15.0
     confirm_hits: int = 3
-    confirm_window: int = 4
+    confirm_window: int = 5
     delete_misses: int = 4
     # The multi-target tracker's own noise (the paper tracker keeps sigma_q / sigma_r; the scene's
     # detections have about 1 px noise) and association cost: "likelihood" (-2 ln of P_D N(z; Hx, S) over
@@ -259,7 +259,7 @@ class TrackConfig:
     multi_sigma_q: float = 0.5
     multi_sigma_r: float = 1.0
     multi_cost: str = "likelihood"
-    prob_detect: float = 0.9
+    prob_detect: float = 0.8
     clutter_per_mpx: float = 500.0
     hold_distance_px: float = 10.0
     warmup_frames: int = 5
@@ -278,6 +278,15 @@ class TrackConfig:
     imm_sigma_q: float = 10.0
     imm_enter: float = 0.1
     imm_leave: float = 0.15
+    # Multi-frame association (wamival.track.multi): each track's choice on frame t (a miss or one of
+    # its gated detections) is priced with the least cost of its best continuation over the next
+    # multi_lookahead frames (0 = single-frame assignment), keeping the multi_lookahead_branches
+    # cheapest detections per path and frame; multi_lookahead_tracks "confirmed" (only confirmed tracks
+    # look ahead) or "all". A frame's tracks are then known multi_lookahead frames later. Session 4
+    # (seeds 3-7): look-ahead 2, confirmed tracks, with prob_detect 0.9 -> 0.8 and confirm_window 4 -> 5.
+    multi_lookahead: int = 2
+    multi_lookahead_branches: int = 3
+    multi_lookahead_tracks: str = "confirmed"
 
     def __post_init__(self) -> None:
         _require(self.tracker in ("paper", "multi"), "track.tracker", "must be paper or multi")
@@ -297,6 +306,11 @@ class TrackConfig:
                  "must be > 0 (false and new-target detections per megapixel per frame)")
         _require(self.hold_distance_px > 0, "track.hold_distance_px", "must be > 0")
         _require(self.multi_motion in ("cv", "imm"), "track.multi_motion", "must be cv or imm")
+        _require(0 <= self.multi_lookahead <= 5, "track.multi_lookahead",
+                 "must be in 0..5 frames (the paths grow with multi_lookahead_branches to that power)")
+        _require(self.multi_lookahead_branches >= 1, "track.multi_lookahead_branches", "must be >= 1")
+        _require(self.multi_lookahead_tracks in ("all", "confirmed"), "track.multi_lookahead_tracks",
+                 "must be all or confirmed")
         _require(self.multi_association in ("confirmed_first", "joint"), "track.multi_association",
                  "must be confirmed_first or joint")
         _require(self.imm_sigma_q > 0, "track.imm_sigma_q", "must be > 0 (px/frame^2)")

@@ -25,6 +25,21 @@ The filter, the camera-motion carry, the gate and the Joseph-form update are the
    moment-matched prediction, and the likelihood cost uses the mixture ``sum_m c_m N(z; H x_m, S_m)``.
    ``track.multi_association = "joint"`` puts confirmed and tentative tracks into one assignment
    (below: confirmed tracks first).
+   **Look-ahead** (``track.multi_lookahead`` = L frames, default 2; 0 = one frame at a time): each
+   choice of a track (a miss, or one of its gated detections) is priced with its own cost plus the least
+   cost of its best continuation over the next L frames: every path of a miss or one gated detection
+   per frame, filtered on from that choice (the same carry, prediction, gate, update and costs), the
+   ``track.multi_lookahead_branches`` cheapest detections kept per path and frame. The frame-t
+   assignment over these costs is then solved as above, and only frame t is committed. A clutter point
+   or a neighbour that fits frame t but leads nowhere loses to a coast that picks its vehicle up
+   again, and a coast through a gap is priced by the detections after it. Each hypothesis continues
+   alone (a future detection may serve several), so this is not a full multi-frame assignment; by
+   default only confirmed tracks look ahead (``track.multi_lookahead_tracks``): a young track's
+   velocity is so uncertain that any continuation fits it, and priced that way it takes detections
+   from established tracks (tuning seeds 3-7: 83.7 % tracked and 38.6 % kept with every track looking
+   ahead, 87.1 % and 42.3 % with confirmed tracks only; BENCHMARKS.md). A frame's tracks are known L
+   frames after it; :func:`run_multi_tracker` gives each frame its next L frames, and
+   :func:`resume_multi_tracker` reruns from L frames before a change.
 3. **Tentative tracks** are then associated the same way with the detections the confirmed tracks
    left; a detection nobody took **starts a tentative track** at its position, velocity zero with
    standard deviation ``track.init_velocity_std`` (px/frame) and position covariance R, so that its
@@ -42,8 +57,10 @@ The filter, the camera-motion carry, the gate and the Joseph-form update are the
 The order (confirmed tracks, then tentative ones, then births; deletion of confirmed tracks before the
 new confirmations) is the one of Stone Soup's ``MultiTargetTracker`` with a ``MultiMeasurementInitiator``;
 tests/unit/track/test_multi_stonesoup.py builds that tracker from Stone Soup components and checks the
-same tracks to 1e-6 px (``multi_motion = "cv"``, ``multi_association = "confirmed_first"``: Stone Soup
-1.9 has neither an IMM nor a joint assignment of confirmed and tentative tracks; the IMM is checked
+same tracks to 1e-6 px (``multi_motion = "cv"``, ``multi_association = "confirmed_first"``,
+``multi_lookahead = 0``: Stone Soup 1.9 has neither an IMM nor a joint assignment of confirmed and
+tentative tracks nor a multi-frame assignment; the look-ahead is checked against a brute-force
+enumeration of its paths in tests/unit/track/test_multi_lookahead.py; the IMM is checked
 against filterpy's ``IMMEstimator`` in tests/unit/track/test_imm.py, the joint assignment by known
 answers in tests/unit/track/test_multi_association.py). The gate is strict, as Stone Soup's
 ``DistanceHypothesiser`` (a pair at exactly
@@ -352,8 +369,115 @@ class MultiTargetTracker:
         """The last frame stepped, None before the first."""
         return self._state.frame
 
-    def step(self, frame_detections: FrameDetections) -> FrameTracks:
+    def _predict(self, mean: np.ndarray, cov: np.ndarray, mode_prob: np.ndarray, fd: FrameDetections
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Carry K tracks' modal states (K, M, 4) / (K, M, 4, 4) into ``fd``'s frame, mix and predict.
+
+        Returns the predicted modal means and covariances, the predicted mode probabilities (K, M), and
+        the moment-matched prediction (K, 4) / (K, 4, 4)."""
+        n_tracks, n_modes = mean.shape[:2]
+        if n_tracks and fd.cur_from_prev is not None:
+            try:
+                flat_mean, flat_cov = carry_states(
+                    mean.reshape(-1, 4), cov.reshape(-1, 4, 4), fd.cur_from_prev,
+                    carry_velocity=self.config.carry_velocity,
+                )
+            except ValueError as exc:
+                raise ValueError(
+                    f"frame {fd.frame}: {exc}; fix the registration of this frame or drop its homography"
+                ) from None
+            mean, cov = flat_mean.reshape(mean.shape), flat_cov.reshape(cov.shape)
+        if n_modes > 1:
+            mean, cov, mode_prior = mix(mean, cov, mode_prob, transition=self.transition)
+        else:
+            mode_prior = mode_prob
+        modal_mean, modal_cov = np.empty_like(mean), np.empty_like(cov)
+        for m in range(n_modes):
+            modal_mean[:, m], modal_cov[:, m] = predict_states(mean[:, m], cov[:, m], F=self.F, Q=self.Q[m])
+        if n_modes > 1:
+            pred_mean, pred_cov = combine(modal_mean, modal_cov, mode_prior)
+        else:
+            pred_mean, pred_cov = modal_mean[:, 0], modal_cov[:, 0]
+        return modal_mean, modal_cov, mode_prior, pred_mean, pred_cov
+
+    def _costs(self, idx: np.ndarray, modal_mean: np.ndarray, modal_cov: np.ndarray, mode_prior: np.ndarray,
+               pred_mean: np.ndarray, pred_cov: np.ndarray, xy: np.ndarray, tree: cKDTree | None
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The gated pairs of tracks ``idx`` (rows index ``idx``) with detections ``xy``, their
+        Mahalanobis distances and costs, and each track's cost of a miss (``multi_cost``)."""
+        cfg = self.config
+        if tree is None:
+            rows, cols, d = np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+        elif modal_mean.shape[1] > 1:
+            rows, cols, d = self._modal_gate_pairs(idx, modal_mean, modal_cov, pred_mean, pred_cov, xy, tree)
+        else:
+            rows, cols, d = gate_pairs(pred_mean[idx], pred_cov[idx], xy, R=self.R, gate=cfg.multi_gate,
+                                       tree=tree)
+        if cfg.multi_cost == "distance":
+            return rows, cols, d, d, np.full(len(idx), cfg.multi_gate)
+        cost, miss = likelihood_costs(rows, d, pred_cov[idx], R=self.R, gate=cfg.multi_gate,
+                                      prob_detect=cfg.prob_detect, clutter_density=cfg.clutter_per_mpx * 1e-6)
+        if modal_mean.shape[1] > 1 and len(rows):
+            tracks = idx[rows]
+            log_l = mixture_log_likelihoods(
+                mode_prior[tracks],
+                mode_log_likelihoods(modal_mean[tracks], modal_cov[tracks], xy[cols], R=self.R),
+            )
+            cost = -2 * (log_l + np.log(cfg.prob_detect / (cfg.clutter_per_mpx * 1e-6)))
+        return rows, cols, d, cost, miss
+
+    def _update(self, modal_mean: np.ndarray, modal_cov: np.ndarray, mode_prior: np.ndarray, z: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every mode of K predicted tracks updated with one detection each (z: (K, 2)), and the mode
+        probabilities after it."""
+        post_mean, post_cov = np.empty_like(modal_mean), np.empty_like(modal_cov)
+        for m in range(modal_mean.shape[1]):
+            post_mean[:, m], post_cov[:, m] = update_states(modal_mean[:, m], modal_cov[:, m], z, R=self.R)
+        prob = mode_prior
+        if modal_mean.shape[1] > 1:
+            prob = mode_probabilities(mode_prior, mode_log_likelihoods(modal_mean, modal_cov, z, R=self.R))
+        return post_mean, post_cov, prob
+
+    def _continuation(self, modal_mean: np.ndarray, modal_cov: np.ndarray, mode_prob: np.ndarray,
+                      future: Sequence[FrameDetections]) -> np.ndarray:
+        """The least cost of each of H hypotheses (modal states after this frame) over the frames
+        ``future``: every path of a miss or one gated detection per frame, each hypothesis alone (a
+        future detection may serve several), the ``multi_lookahead_branches`` cheapest detections of
+        each path kept per frame. Zeros without future frames."""
+        n = len(modal_mean)
+        root = np.arange(n)
+        acc = np.zeros(n)
+        best = np.zeros(n) if not future else np.full(n, np.inf)
+        branches = self.config.multi_lookahead_branches
+        for k, fd in enumerate(future):
+            xy = fd.xy.reshape(-1, 2).astype(np.float64)
+            mm, mc, prior, pm, pc = self._predict(modal_mean, modal_cov, mode_prob, fd)
+            rows, cols, _, cost, miss = self._costs(np.arange(len(mm)), mm, mc, prior, pm, pc, xy,
+                                                    cKDTree(xy) if len(xy) else None)
+            if len(rows):
+                order = np.lexsort((cost, rows))
+                rows, cols, cost = rows[order], cols[order], cost[order]
+                first = np.searchsorted(rows, rows)
+                keep = np.arange(len(rows)) - first < branches
+                rows, cols, cost = rows[keep], cols[keep], cost[keep]
+            parent = np.concatenate([np.arange(len(mm)), rows])
+            total = acc[parent] + np.concatenate([miss, cost])
+            if k == len(future) - 1:
+                np.minimum.at(best, root[parent], total)
+                break
+            post_mean, post_cov, post_prob = self._update(mm[rows], mc[rows], prior[rows], xy[cols])
+            modal_mean = np.concatenate([mm, post_mean])
+            modal_cov = np.concatenate([mc, post_cov])
+            mode_prob = np.concatenate([prior, post_prob])
+            root, acc = root[parent], total
+        return best
+
+    def step(self, frame_detections: FrameDetections, future: Sequence[FrameDetections] = ()) -> FrameTracks:
         """Track one frame: carry, predict, associate, update, manage, start new tracks.
+
+        ``future``: the detections of the frames after this one (the first ``track.multi_lookahead`` are
+        used; fewer at the end of a sequence): with them each track's choice on this frame is priced with
+        the least cost of its continuation over those frames (module notes).
 
         Raises
         ------
@@ -368,32 +492,19 @@ class MultiTargetTracker:
                 f"frames out of order: frame {fd.frame} after frame {st.frame}; give the detections "
                 "of consecutive frames in order"
             )
+        future = list(future)[: cfg.multi_lookahead]
+        for k, later in enumerate(future):
+            if later.frame != fd.frame + 1 + k:
+                raise ValueError(
+                    f"frames out of order: frame {later.frame} after frame {fd.frame + k}; give the "
+                    "detections of consecutive frames in order"
+                )
         xy = fd.xy.reshape(-1, 2).astype(np.float64)
         n_det = len(xy)
         missing = fd.cur_from_prev is None
         n_tracks, n_modes = st.mean.shape[:2]
-        mean, cov = st.mean, st.cov
-        if n_tracks and not missing:
-            try:
-                flat_mean, flat_cov = carry_states(mean.reshape(-1, 4), cov.reshape(-1, 4, 4),
-                                                   fd.cur_from_prev, carry_velocity=cfg.carry_velocity)
-            except ValueError as exc:
-                raise ValueError(
-                    f"frame {fd.frame}: {exc}; fix the registration of this frame or drop its homography"
-                ) from None
-            mean, cov = flat_mean.reshape(mean.shape), flat_cov.reshape(cov.shape)
-        if n_modes > 1:
-            mean, cov, mode_prior = mix(mean, cov, st.mode_prob, transition=self.transition)
-        else:
-            mode_prior = st.mode_prob
-        modal_mean, modal_cov = np.empty_like(mean), np.empty_like(cov)
-        for m in range(n_modes):
-            modal_mean[:, m], modal_cov[:, m] = predict_states(mean[:, m], cov[:, m], F=self.F, Q=self.Q[m])
-        if n_modes > 1:
-            pred_mean, pred_cov = combine(modal_mean, modal_cov, mode_prior)
-        else:
-            pred_mean, pred_cov = modal_mean[:, 0], modal_cov[:, 0]
-
+        modal_mean, modal_cov, mode_prior, pred_mean, pred_cov = self._predict(st.mean, st.cov, st.mode_prob,
+                                                                               fd)
         assigned = np.full(n_tracks, -1, np.int64)
         distance = np.full(n_tracks, np.inf)
         free = np.ones(n_det, bool)
@@ -404,27 +515,27 @@ class MultiTargetTracker:
             idx = np.flatnonzero(group)
             if not len(idx) or not free.any():
                 continue
-            if n_modes > 1:
-                rows, cols, d = self._modal_gate_pairs(idx, modal_mean, modal_cov, pred_mean, pred_cov, xy,
-                                                       tree)
-            else:
-                rows, cols, d = gate_pairs(pred_mean[idx], pred_cov[idx], xy, R=self.R, gate=cfg.multi_gate,
-                                           tree=tree)
+            rows, cols, d, cost, miss = self._costs(idx, modal_mean, modal_cov, mode_prior, pred_mean,
+                                                    pred_cov, xy, tree)
             ok = free[cols]
-            rows, cols, d = rows[ok], cols[ok], d[ok]
-            if cfg.multi_cost == "likelihood":
-                cost, miss = likelihood_costs(rows, d, pred_cov[idx], R=self.R, gate=cfg.multi_gate,
-                                              prob_detect=cfg.prob_detect,
-                                              clutter_density=cfg.clutter_per_mpx * 1e-6)
-                if n_modes > 1:
-                    tracks = idx[rows]
-                    log_l = mixture_log_likelihoods(
-                        mode_prior[tracks],
-                        mode_log_likelihoods(modal_mean[tracks], modal_cov[tracks], xy[cols], R=self.R),
-                    )
-                    cost = -2 * (log_l + np.log(cfg.prob_detect / (cfg.clutter_per_mpx * 1e-6)))
-            else:
-                cost, miss = d, cfg.multi_gate
+            rows, cols, d, cost = rows[ok], cols[ok], d[ok], cost[ok]
+            looking = (st.confirmed[idx[rows]] if cfg.multi_lookahead_tracks == "confirmed"
+                       else np.ones(len(rows), bool))
+            if future and looking.any():
+                # each choice priced with its best continuation: the pairs' updated states and the
+                # misses' coasted ones of the tracks with a choice to make
+                choosing = np.unique(rows[looking])
+                tracks = idx[rows[looking]]
+                post_mean, post_cov, post_prob = self._update(modal_mean[tracks], modal_cov[tracks],
+                                                              mode_prior[tracks], xy[cols[looking]])
+                later = self._continuation(
+                    np.concatenate([post_mean, modal_mean[idx[choosing]]]),
+                    np.concatenate([post_cov, modal_cov[idx[choosing]]]),
+                    np.concatenate([post_prob, mode_prior[idx[choosing]]]), future)
+                cost = cost.copy()
+                cost[looking] += later[: len(tracks)]
+                miss = miss.copy()
+                miss[choosing] += later[len(tracks):]
             got = assign(rows, cols, cost, n_tracks=len(idx), n_detections=n_det, gate=miss)
             hit = got >= 0
             assigned[idx[hit]] = got[hit]
@@ -438,15 +549,8 @@ class MultiTargetTracker:
         mode_prob = mode_prior.copy()
         hit = assigned >= 0
         if hit.any():
-            z = xy[assigned[hit]]
-            for m in range(n_modes):
-                post_modal_mean[hit, m], post_modal_cov[hit, m] = update_states(
-                    modal_mean[hit, m], modal_cov[hit, m], z, R=self.R
-                )
-            if n_modes > 1:
-                mode_prob[hit] = mode_probabilities(
-                    mode_prior[hit], mode_log_likelihoods(modal_mean[hit], modal_cov[hit], z, R=self.R)
-                )
+            post_modal_mean[hit], post_modal_cov[hit], mode_prob[hit] = self._update(
+                modal_mean[hit], modal_cov[hit], mode_prior[hit], xy[assigned[hit]])
         if n_modes > 1:
             post_mean, post_cov = combine(post_modal_mean, post_modal_cov, mode_prob)
         else:
@@ -630,9 +734,10 @@ def run_multi_tracker(
             f"no detections in frames {first_frame or 'first'}..{last_frame or 'last'}; pick frames in range"
         )
     tracker = MultiTargetTracker(config)
+    lag = tracker.config.multi_lookahead
     frames, states = [], []
-    for fd in chosen:
-        frames.append(tracker.step(fd))
+    for n, fd in enumerate(chosen):
+        frames.append(tracker.step(fd, chosen[n + 1 : n + 1 + lag]))
         if keep_states:
             states.append(tracker.snapshot())
     return MultiTrackResult(tuple(frames), tuple(chosen), tuple(states) if keep_states else None)
@@ -659,13 +764,16 @@ def resume_multi_tracker(
     if missing:
         raise ValueError(f"no detections for frame {missing[0]}; give every frame {from_frame}..{last}")
     tracker = MultiTargetTracker(config)
-    n_kept = from_frame - first
+    # with a look-ahead of L frames, the choices of the L frames before from_frame saw its detections
+    n_kept = max(from_frame - tracker.config.multi_lookahead, first) - first
     if n_kept:
         tracker.restore(result.states[n_kept - 1])
     frames, states = list(result.frames[:n_kept]), list(result.states[:n_kept])
     chosen = list(result.detections[:n_kept])
-    for f in range(from_frame, last + 1):
-        frames.append(tracker.step(by_frame[f]))
+    sequence = [*result.detections[: from_frame - first], *(by_frame[f] for f in range(from_frame, last + 1))]
+    lag = tracker.config.multi_lookahead
+    for n in range(n_kept, len(sequence)):
+        frames.append(tracker.step(sequence[n], sequence[n + 1 : n + 1 + lag]))
         states.append(tracker.snapshot())
-        chosen.append(by_frame[f])
+        chosen.append(sequence[n])
     return MultiTrackResult(tuple(frames), tuple(chosen), tuple(states))

@@ -134,8 +134,10 @@ def test_confirmation_velocity_and_deletion():
     first = result.frames[0]
     assert first.ids.tolist() == [1, 2] and not first.confirmed.any()
     assert not result.frame(2).confirmed.any() and result.frame(3).confirmed.tolist() == [True, False]
-    # the clutter point: deleted on its second miss (more than N - M = 1), gone after
-    assert result.frame(3).deleted.tolist() == [False, True] and result.frame(4).ids.tolist() == [1]
+    # the clutter point: deleted on its miss number N - M + 1 (more than N - M), gone after
+    gone = 1 + cfg.confirm_window - cfg.confirm_hits + 1
+    assert result.frame(gone).deleted.tolist() == [False, True] and result.frame(gone + 1).ids.tolist() == [1]
+    assert not result.frame(gone - 1).deleted.any()
     assert result.frame(8).mean[0, 2] == pytest.approx(10.0, abs=0.5)
     steps = result.track(1).steps
     assert [s.coasted for s in steps[8:]] == [True] * cfg.delete_misses

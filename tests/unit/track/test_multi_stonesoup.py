@@ -64,10 +64,12 @@ PERM = np.array([0, 2, 1, 3])  # ours [x, y, vx, vy] -> Stone Soup [x, vx, y, vy
 INV = np.argsort(PERM)
 T0 = datetime.datetime(2009, 1, 1)
 TRACE_LIMIT = 350.0  # between the traces of the confirmed tracks of that test after one miss
-#: What Stone Soup can build: one constant-velocity model, confirmed tracks associated first (the package
-#: defaults are the IMM and the joint assignment, tests/unit/track/test_imm.py and
-#: test_multi_association.py); with the session-2 defaults of the other keys unless a test sets them.
-STONE_SOUP_KEYS = {"tracker": "multi", "multi_motion": "cv", "multi_association": "confirmed_first"}
+#: What Stone Soup can build: one constant-velocity model, confirmed tracks associated first, one frame's
+#: assignment at a time (the package defaults are the IMM, the joint assignment and a look-ahead of two
+#: frames, tests/unit/track/test_imm.py, test_multi_association.py and test_multi_lookahead.py); with the
+#: session-2 defaults of the other keys unless a test sets them.
+STONE_SOUP_KEYS = {"tracker": "multi", "multi_motion": "cv", "multi_association": "confirmed_first",
+                   "multi_lookahead": 0}
 SESSION2 = {"multi_gate": 2.0, "multi_sigma_q": 3.0, "multi_sigma_r": 5.0, "prob_detect": 0.75,
             "clutter_per_mpx": 200.0}
 
