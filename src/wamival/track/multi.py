@@ -318,8 +318,8 @@ class MultiTargetTracker:
         ``carry_velocity``, ``trace_limit`` as the paper tracker; the ``multi_sigma_q``,
         ``multi_sigma_r`` (its own process and measurement noise), ``multi_gate``, ``multi_cost``,
         ``prob_detect``, ``clutter_per_mpx``, ``init_velocity_std``, ``confirm_hits``,
-        ``confirm_window``, ``delete_misses``, ``multi_motion``, ``imm_*`` and ``multi_association`` keys of
-        the multi-target tracker (module docstring).
+        ``confirm_window``, ``delete_misses``, ``multi_motion``, ``imm_*``, ``multi_association`` and
+        ``multi_lookahead*`` keys of the multi-target tracker (module docstring).
     """
 
     def __init__(self, config: TrackConfig | None = None) -> None:
