@@ -68,11 +68,20 @@ def plan_chunks(n_frames: int, *, chunks: int, overlap: int) -> list[Chunk]:
 @dataclass(frozen=True)
 class ChunkSpec:
     """What every worker loads once: the scene directory, the models (as ``--models`` names them:
-    None for the shipped pair, a directory or ``module:function``) and the configuration."""
+    None for the shipped pair, a directory or ``module:function``), the configuration, and the torch
+    intra-op thread count of the process that split the scene.
+
+    The CNNs' float sums are ordered by the thread count (oneDNN splits the reductions by threads), so
+    a worker left at its own default (Ray gives a task one thread) differs from the single process in
+    the last bits of N_lp's heat maps, and so of the regressed detections. Each worker runs with the
+    splitting process's count (``cnn.threads`` when it is set) and the chunks equal one process bit
+    for bit on machines of the same instruction set.
+    """
 
     scene: str
     models: str | None
     config: dict[str, Any]
+    threads: int
 
 
 def load_chunk_context(spec: ChunkSpec) -> tuple[Any, Any, Config]:
@@ -83,8 +92,7 @@ def load_chunk_context(spec: ChunkSpec) -> tuple[Any, Any, Config]:
     from wamival.scene.directory import open_scene
 
     config = Config.from_dict(spec.config)
-    if config.cnn.threads:
-        torch.set_num_threads(config.cnn.threads)
+    torch.set_num_threads(spec.threads)
     return open_scene(spec.scene), resolve_models(spec.models, config.cnn), config
 
 
@@ -141,8 +149,10 @@ def detect_scene_chunked(scene_dir: str | Path, *, config: Config, executor: Any
 
     if models is not None and not is_function_spec(str(models)):
         models = str(Path(models).resolve())
+    import torch
+
     spec = ChunkSpec(str(Path(scene_dir).resolve()), None if models is None else str(models),
-                     config.to_dict())
+                     config.to_dict(), config.cnn.threads or torch.get_num_threads())
     outcomes = run_tasks(detect_chunk, plan, executor=executor, setup=load_chunk_context, setup_arg=spec,
                          desc="detect chunks", show_progress=show_progress)
     failed = [o for o in outcomes if not o.ok]
