@@ -93,6 +93,17 @@ class RunCertifier:
         b = self._dr[key]
         return not b.stays_rejected, b.keeps_vehicle
 
+    def prefetch_dr(self, frame: int, indices: np.ndarray, levels: int | None) -> None:
+        """Bound the N_dr windows of candidates ``indices`` of ``frame`` not bounded yet, in one batch."""
+        if not levels:
+            return
+        todo = [int(i) for i in indices if (frame, int(i), levels) not in self._dr]
+        if todo:
+            windows = self.record(frame).dr_windows
+            found = self.certifier.dr_many([windows[i] for i in todo], levels, crown_reach=CROWN_REACH)
+            for i, bound in zip(todo, found, strict=True):
+                self._dr[(frame, i, levels)] = bound
+
     def lp_peaks(self, frame: int, w: int, levels: int | None) -> np.ndarray:
         """Cells of N_lp window w that may peak above delta_lp within ``levels`` (None: any cell)."""
         rec = self.record(frame)
@@ -118,11 +129,19 @@ class RunCertifier:
         if levels == 0 or flags & {"warm-up", "registration-failed"}:
             return _near(clean_possibilities(rec.detections), pred, reach)
         cfg = self.config.refine
+        size, side = self.config.cnn.lp_window, self.config.cnn.lp_output
         xy = rec.candidates.xy
         out: list[PossibleDetection] = []
         near = np.flatnonzero(np.all(np.abs(xy - pred) <= reach, axis=1))
         bbox = rec.candidates.bbox
         large = large_blobs(rec.candidates, config=cfg)
+        # every N_dr window the loops below may ask about, bounded in one batch
+        members = [m for (origin, ms) in zip(rec.lp.origins, rec.lp.members, strict=False)
+                   if np.all(origin - size <= pred + reach) and np.all(origin + 2 * size >= pred - reach)
+                   for m in ms]
+        joined = np.flatnonzero(np.all(np.abs(xy - pred) <= reach + cfg.near_distance_px, axis=1))
+        self.prefetch_dr(frame, np.unique(np.concatenate([near, joined, np.array(members, np.int64)])),
+                         levels)
         zero = np.zeros(2)
         for i in near:
             may, sure = self.dr_open(frame, int(i), levels)
@@ -133,7 +152,6 @@ class RunCertifier:
                 close = np.flatnonzero(np.hypot(*(xy - xy[i]).T) <= cfg.near_distance_px)
                 certain = all(j == i or not self.dr_open(frame, int(j), levels)[0] for j in close)
             out.append(PossibleDetection(xy[i].astype(np.float64), zero, certain, "candidate", int(i)))
-        size, side = self.config.cnn.lp_window, self.config.cnn.lp_output
         cell = size / side
         for w, (origin, members) in enumerate(zip(rec.lp.origins, rec.lp.members, strict=False)):
             lo_w = origin - cell  # a peak's centroid moves at most one cell from its cell

@@ -18,7 +18,13 @@ Properties (``refine.dr_threshold`` c_dr and ``refine.lp_threshold`` delta_lp, a
 
 Each must hold with :data:`~wamival.certify.bounds.TOLERANCE` to spare. Interval bounds are tried first
 (milliseconds), then CROWN on the output alone (tens of milliseconds on N_dr), then, for N_dr, CROWN
-with its dense layer's bounds tightened by CROWN too (seconds): each only where the cheaper fell short.
+with its dense layer's bounds tightened by CROWN too (about 0.4 s in float32): each only where the
+cheaper fell short, and the last only where bounds :data:`REFINE_REACH` times tighter than the output-only
+CROWN's would decide (refining the dense layer tightens them 1.5x on the shipped N_dr: a window further
+off is not proved by it, and skipping it changes no verdict's soundness, only what may be proved). The
+bounds run in float32 with the rounding allowance of :mod:`wamival.certify.bounds` (``dtype``), and
+:meth:`WindowCertifier.dr_many` bounds many N_dr windows in one batch (the run certifier asks for all the
+candidates near a prediction at once).
 """
 
 from __future__ import annotations
@@ -33,7 +39,11 @@ from wamival.config import Config
 from wamival.detect.models import DetectorModels
 from wamival.dnntest.model import ModelWrapper
 
-__all__ = ["DRBound", "LPBound", "WindowCertifier", "budget_levels", "neighbourhood"]
+__all__ = ["DRBound", "LPBound", "REFINE_REACH", "WindowCertifier", "budget_levels", "neighbourhood"]
+
+#: The refined CROWN stage of N_dr runs only where bounds this many times tighter than the output-only
+#: CROWN's would decide the window (it tightens them about 1.5x on the shipped N_dr).
+REFINE_REACH = 3.0
 
 
 def _logit(p: float) -> float:
@@ -119,13 +129,20 @@ class WindowCertifier:
         ``interval`` never runs CROWN.
     wrappers : dict, optional
         Shared model wrappers (``"dr"``, ``"lp"``), as the adversary builds them.
+    dtype : torch.dtype
+        The bounds' working precision (float32, the fast one, or float64); both sound.
+    refine_reach : float
+        The refined CROWN stage of N_dr runs where bounds this many times tighter than the output-only
+        CROWN's would decide the window (``inf``: always, session 3's certifier).
     """
 
     def __init__(self, models: DetectorModels, config: Config, *, method: str = "crown",
-                 wrappers: dict[str, ModelWrapper] | None = None) -> None:
+                 wrappers: dict[str, ModelWrapper] | None = None, dtype: torch.dtype = torch.float32,
+                 refine_reach: float = REFINE_REACH) -> None:
         if method not in ("crown", "interval"):
             raise ValueError(f"certification method must be crown or interval, got {method!r}")
-        self.models, self.config, self.method = models, config, method
+        self.models, self.config, self.method, self.dtype = models, config, method, dtype
+        self.refine_reach = float(refine_reach)
         self.wrappers = {} if wrappers is None else wrappers
         self._nets: dict[str, BoundedNetwork] = {}
         self._boundable: str | None = None
@@ -140,7 +157,8 @@ class WindowCertifier:
                 size = cnn.dr_window if net == "dr" else cnn.lp_window
                 self.wrappers[net] = ModelWrapper(model, input_shape=(cnn.n_previous + 1, size, size))
             # N_dr's dense layer (128) is refined by CROWN; N_lp's (256) would cost 512 backward rows
-            self._nets[net] = BoundedNetwork(self.wrappers[net], refine_limit=128 if net == "dr" else 0)
+            self._nets[net] = BoundedNetwork(self.wrappers[net], refine_limit=128 if net == "dr" else 0,
+                                             dtype=self.dtype)
         return self._nets[net]
 
     def boundable(self) -> str:
@@ -159,24 +177,43 @@ class WindowCertifier:
         """Bounds on one N_dr window (N + 1, S, S) uint8 within ``levels`` grey levels.
 
         CROWN runs where interval bounds do not decide and ``crown_reach`` times tighter ones would
-        (the default: always).
+        (the default: always); the refined stage as the module notes say.
         """
+        return self.dr_many([window], levels, crown_reach=crown_reach)[0]
+
+    def dr_many(self, windows: list[np.ndarray], levels: int, *,
+                crown_reach: float = np.inf) -> list[DRBound]:
+        """:meth:`dr` of many windows: each stage bounds, in one batch, the windows still undecided."""
         net = self.network("dr")
         spec = torch.zeros((1, net.output_size), dtype=torch.float64)
         spec[0, 1], spec[0, 0] = 1.0, -1.0
-        box = input_box(window, levels)
-        low, high = net.bounds(*box, spec, method="interval")
-        bound = DRBound(levels, float(low[0]), float(high[0]), self.dr_threshold)
-        centre, half = (bound.low + bound.high) / 2, (bound.high - bound.low) / 2
-        if (bound.decided or self.method == "interval" or levels == 0
-                or abs(centre - bound.threshold) * crown_reach <= half):
-            return bound
-        for refine in (0, net.refine_limit):  # CROWN on the output alone first: ~40x cheaper
-            low, high = net.bounds(*box, spec, method="crown", refine_limit=refine)
-            bound = DRBound(levels, float(low[0]), float(high[0]), self.dr_threshold)
-            if bound.decided:
-                break
-        return bound
+        boxes = [input_box(w, levels) for w in windows]
+        lower = torch.stack([b[0] for b in boxes]) if boxes else torch.zeros((0, *net.input_shape))
+        upper = torch.stack([b[1] for b in boxes]) if boxes else torch.zeros((0, *net.input_shape))
+        out: list[DRBound | None] = [None] * len(windows)
+
+        def stage(todo: list[int], **kwargs) -> list[int]:
+            """Bound the windows ``todo`` (indices) and keep each bound; the ones left undecided."""
+            if not todo:
+                return []
+            low, high = net.bounds_batch(lower[todo], upper[todo], spec, **kwargs)
+            for j, i in enumerate(todo):
+                out[i] = DRBound(levels, float(low[j, 0]), float(high[j, 0]), self.dr_threshold)
+            return [i for i in todo if not out[i].decided]
+
+        def within(i: int, reach: float) -> bool:
+            """Bounds ``reach`` times tighter about their centre would decide window i."""
+            b = out[i]
+            return reach == np.inf or abs((b.low + b.high) / 2 - b.threshold) * reach > (b.high - b.low) / 2
+
+        todo = stage(list(range(len(windows))), method="interval")
+        if self.method == "interval" or levels == 0:
+            return out
+        todo = stage([i for i in todo if within(i, crown_reach)], method="crown", refine_limit=0)
+        for i in todo:  # the refined stage: one window at a time (its unstable neurons are its own)
+            if within(i, self.refine_reach):
+                stage([i], method="crown")
+        return out
 
     def lp(self, window: np.ndarray, levels: int, peaks: tuple[int, ...] = ()) -> LPBound:
         """Bounds on one N_lp window (N + 1, S, S) uint8 within ``levels`` grey levels, and whether each

@@ -165,18 +165,19 @@ def exact_extremes(net: nn.Module, lower: np.ndarray, upper: np.ndarray, spec: n
     return np.array(lows), np.array(highs)
 
 
-CASES = [(seed, pool, residual) for seed in (0, 1, 2) for pool, residual in ((True, False), (False, True))]
+CASES = [(seed, pool, residual, dtype) for seed in (0, 1, 2)
+         for pool, residual in ((True, False), (False, True)) for dtype in (torch.float64, torch.float32)]
 
 
-@pytest.mark.parametrize(("seed", "pool", "residual"), CASES)
-def test_bounds_contain_the_milp_extremes_and_crown_lies_within_interval(seed, pool, residual):
+@pytest.mark.parametrize(("seed", "pool", "residual", "dtype"), CASES)
+def test_bounds_contain_the_milp_extremes_and_crown_lies_within_interval(seed, pool, residual, dtype):
     net = tiny_net(seed, pool=pool, residual=residual)
     rng = np.random.default_rng(seed)
     centre = rng.uniform(0.2, 0.8, (1, 6, 6))
     radius = 0.03
     lower, upper = centre - radius, centre + radius
     spec = np.array([[1.0, 0, 0], [0, 0, 1.0], [1.0, -1.0, 0]])
-    bounded = BoundedNetwork(ModelWrapper(net, input_shape=(1, 6, 6)), refine_limit=10_000)
+    bounded = BoundedNetwork(ModelWrapper(net, input_shape=(1, 6, 6)), refine_limit=10_000, dtype=dtype)
     box = torch.from_numpy(lower), torch.from_numpy(upper)
     ilo, ihi = bounded.bounds(*box, torch.from_numpy(spec), method="interval")
     clo, chi = bounded.bounds(*box, torch.from_numpy(spec), method="crown")
@@ -222,3 +223,67 @@ def test_input_box_is_every_uint8_window_within_the_levels_clipped_to_the_pixel_
         input_box(w.astype(np.float32), 2)
     with pytest.raises(ValueError, match="levels"):
         input_box(w, -1)
+
+
+def _amplifier(seed: int) -> nn.Module:
+    """Large weights and biases that cancel: the float32 rounding of a forward pass is ~1e-3 here."""
+    torch.manual_seed(seed)
+    net = nn.Sequential(nn.Conv2d(1, 8, 3), nn.ReLU(), nn.Flatten(), nn.Linear(8 * 16, 16), nn.ReLU(),
+                        nn.Linear(16, 3)).double().eval()
+    with torch.no_grad():
+        for m in net:
+            if isinstance(m, (nn.Conv2d, nn.Linear)):
+                m.weight.mul_(300.0)
+                m.bias.uniform_(-50.0, 50.0)
+    return net
+
+
+@pytest.mark.parametrize("method", ["interval", "crown"])
+def test_float32_bounds_contain_the_exact_network_despite_their_rounding(method):
+    """On networks whose float32 passes are off by ~1e-3, float32 bounds of point boxes (and of tiny
+    ones) contain the network evaluated in float64 at those points: the rounding allowance covers the
+    float32 arithmetic (with it removed, KAPPA = 0, this fails)."""
+    rng = np.random.default_rng(0)
+    for seed in range(3):
+        net = _amplifier(seed)
+        bounded = BoundedNetwork(ModelWrapper(net, input_shape=(1, 6, 6)), dtype=torch.float32,
+                                 refine_limit=10_000)
+        # float32 numbers, so the point boxes are not widened by rounding them into float32
+        points = rng.uniform(0, 1, (24, 1, 6, 6)).astype(np.float32).astype(np.float64)
+        for radius in (0.0, 1e-7):
+            low, high = bounded.bounds_batch(torch.from_numpy(points - radius),
+                                             torch.from_numpy(points + radius), method=method)
+            with torch.no_grad():
+                exact = net(torch.from_numpy(points)).numpy()
+            assert np.all(low <= exact) and np.all(exact <= high), (seed, radius, (exact - low).min(),
+                                                                   (high - exact).min())
+        with torch.no_grad():  # and the check has teeth: float32 itself is off here
+            fast = net.float()(torch.from_numpy(points).float()).double().numpy()
+            net.double()
+        assert np.abs(fast - exact).max() > 1e-5
+
+
+def test_a_batch_of_boxes_is_bounded_as_each_box_alone():
+    net = tiny_net(5)
+    bounded = BoundedNetwork(ModelWrapper(net, input_shape=(1, 6, 6)), dtype=torch.float32)
+    rng = np.random.default_rng(5)
+    centres = rng.uniform(0.2, 0.8, (5, 1, 6, 6))
+    radii = rng.uniform(0.0, 0.05, (5, 1, 1, 1))
+    low, high = bounded.bounds_batch(torch.from_numpy(centres - radii), torch.from_numpy(centres + radii))
+    for b in range(5):
+        lo, hi = bounded.bounds(torch.from_numpy(centres[b] - radii[b]),
+                                torch.from_numpy(centres[b] + radii[b]))
+        np.testing.assert_allclose(low[b], lo, rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(high[b], hi, rtol=1e-5, atol=1e-5)
+
+
+def test_float32_bounds_refuse_reduced_precision_products():
+    bounded = BoundedNetwork(ModelWrapper(tiny_net(6), input_shape=(1, 6, 6)), dtype=torch.float32)
+    x = torch.zeros((1, 6, 6), dtype=torch.float64)
+    before = torch.get_float32_matmul_precision()
+    try:
+        torch.set_float32_matmul_precision("medium")
+        with pytest.raises(ValueError, match="highest"):
+            bounded.bounds(x, x)
+    finally:
+        torch.set_float32_matmul_precision(before)
