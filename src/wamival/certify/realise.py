@@ -59,7 +59,7 @@ PEAK_SLACK = 0.25
 #: a replay cache does not hold).
 REALISE_STRATEGIES: tuple[str, ...] = ("miss", "decoy", "shift")
 #: The effect attacks ``path`` and ``worst-effect`` come in this many ranks: ``path-2`` attacks the
-#: second effect by outlook, so that an effect the adversary cannot make has a neighbour to fall back on.
+#: second effect the adversary can make, by outlook.
 EFFECT_RANKS = 2
 
 
@@ -102,9 +102,11 @@ class EffectAttack(Strategy):
     Where ``choices`` names a frame's choice, the effects are the ones of that choice (an N_lp choice:
     every cell of its window near its member that the actual tracker's gate accepts); otherwise (the
     ``worst-effect`` strategy, ``choices`` None) every effect the attacker may cause inside the gate.
-    Among them the one with the largest *outlook* is attacked: the largest distance to the clean track
-    of the tracker continued from this frame on the clean detections, its update here taking the
-    effect's detection (a tracker pass per effect, no CNN).
+    They are ranked by *outlook*: the largest distance to the clean track of the tracker continued from
+    this frame on the clean detections, its update here taking the effect's detection (a tracker pass per
+    effect, no CNN). With ``perturbations``, an effect counts only when the adversary meets every goal
+    its attacks name (searched through that cache, so the schedule's own search of them is a cache hit),
+    trying at most ``tries`` effects in outlook order; the one of rank ``rank`` among those is attacked.
 
     Parameters
     ----------
@@ -114,11 +116,16 @@ class EffectAttack(Strategy):
     choices : mapping of int to Choice, optional
         Frame -> the path's choice there (:class:`wamival.certify.lift.Choice`); frames without one are
         left alone.
+    rank : int
+        0: the best effect, 1: the second, ...
+    perturbations : PerturbationCache, optional
+    tries : int
     """
 
     def __init__(self, cache: ReplayCache, target: int, choices: Mapping[int, Choice] | None = None, *,
-                 rank: int = 0) -> None:
+                 rank: int = 0, perturbations: PerturbationCache | None = None, tries: int = 6) -> None:
         self.cache, self.target, self.rank = cache, int(target), int(rank)
+        self.perturbations, self.tries = perturbations, int(tries)
         self.choices = None if choices is None else {int(f): c for f, c in choices.items()}
         self.name = ("worst-effect" if choices is None else "path") + (f"-{rank + 1}" if rank else "")
 
@@ -135,7 +142,23 @@ class EffectAttack(Strategy):
             # the largest outlook first; among equal ones the effect deepest inside the gate
             keys.append((-round(self.outlook(step, z, config=config), 3), gate))
         order = sorted(range(len(effects)), key=keys.__getitem__)
-        return self.attacks(record, step, effects[order[self.rank]], config=config)
+        if self.perturbations is None:
+            return self.attacks(record, step, effects[order[self.rank]], config=config)
+        feasible = 0
+        for i in order[: self.tries]:
+            attacks = self.attacks(record, step, effects[i], config=config)
+            if all(self._met(record, a) for a in attacks):
+                if feasible == self.rank:
+                    return attacks
+                feasible += 1
+        return []
+
+    def _met(self, record: FrameRecord, attack: WindowAttack) -> bool:
+        """The adversary meets ``attack``'s goal within the budget (searched once, through the cache)."""
+        assert self.perturbations is not None
+        source = record.dr_windows if attack.net == "dr" else record.lp_windows
+        window, _ = self.perturbations.perturb(record.frame, attack, source[attack.index])
+        return window is not None
 
     # -- the effects and their outlook -----------------------------------------------------------
     def effects(self, record: FrameRecord, step: TrackStep, *, config: Config) -> list[Effect]:
@@ -308,14 +331,15 @@ class Realiser:
         perturbed anything."""
         adversary = Adversary(self.models, self.config, norm, float(attack_budget), wrappers=self.wrappers)
         path = {c.frame: c for c in choices}
+        perturbations = PerturbationCache(adversary)
         strategies: dict[str, Strategy] = {}
         for rank in range(EFFECT_RANKS):
-            for attack in (EffectAttack(self.cache, target, path, rank=rank),
-                           EffectAttack(self.cache, target, rank=rank)):
+            for attack in (EffectAttack(self.cache, target, path, rank=rank, perturbations=perturbations),
+                           EffectAttack(self.cache, target, rank=rank, perturbations=perturbations)):
                 strategies[attack.name] = attack
         for name in REALISE_STRATEGIES:
             strategies[name] = make_strategy(name)
-        evaluator = ScheduleEvaluator(self.cache, target, strategies, PerturbationCache(adversary), distance,
+        evaluator = ScheduleEvaluator(self.cache, target, strategies, perturbations, distance,
                                       same_location_px)
         best: Realisation | None = None
         if choices:
