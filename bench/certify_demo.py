@@ -127,6 +127,14 @@ def direct(args: argparse.Namespace) -> None:
             done = [r for part in pool.map(_direct_runs, jobs) for r in part]
         _print(f"epsilon {budget:g} (direct, {len(base.strategies)} strategy)", done,
                time.perf_counter() - t0, f", {len(slices)} processes")
+        if args.keep is not None:  # each run's verdict and why, for a closer look
+            import json
+
+            args.keep.mkdir(parents=True, exist_ok=True)
+            rows = [{"target": r.key.target, "s": r.key.s, "k": r.key.k, "verdict": r.verdicts[0],
+                     "own": r.distances.value(r.distance), "certify": r.extra.get("certify", {})}
+                    for r in done]
+            (args.keep / f"direct_{budget:g}.json").write_text(json.dumps(rows, default=float))
 
 
 def main() -> None:

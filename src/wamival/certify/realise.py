@@ -19,8 +19,9 @@ run's budget:
    tracker continued on the clean frames reaches from it: a tracker pass per cell, no CNN).
 2. **A schedule search over the run's frames** (:func:`wamival.search.methods.beam_search`), when the
    path alone does not reach E. It mixes per frame the path's attack, ``worst-effect`` (every effect
-   the attacker may cause inside the gate, the one of the largest outlook attacked), ``miss``, ``decoy``
-   and ``shift``.
+   the attacker may cause inside the gate, the one of the largest outlook attacked), each also in its
+   second rank (``path-2``, ``worst-effect-2``), ``miss``, ``decoy`` and ``shift``. An effect attack
+   takes the effects in outlook order and attacks the first whose goals the adversary meets.
 
 Whatever is found is replayed as any attack is (the perturbed uint8 windows through the CNNs, the
 detections recomputed, the tracker resumed: :class:`wamival.search.schedule.ScheduleEvaluator`), and
