@@ -269,15 +269,20 @@ def test_the_edges_of_the_engines_settings_are_accepted() -> None:
         LPEngine(slp_steps=-1)
 
 
-def test_a_one_round_engine_still_solves_a_condition_without_pattern_rows() -> None:
-    """A first-layer unit has no pattern to keep: one cutting-plane round solves it (x0 + x1 > 1.2 from
-    (0.5, 0.5): both up by 0.1 + margin / 2)."""
+def _sum_above(threshold: float) -> tuple[ModelWrapper, NeuronCoverage]:
+    """NC on one unit x0 + x1 of a (2,) input in [0, 1]: the condition x0 + x1 > threshold."""
     net = nn.Sequential(nn.Linear(2, 1), nn.ReLU())
     with torch.no_grad():
         net[0].weight.fill_(1.0)
         net[0].bias.fill_(0.0)
     wrapper = ModelWrapper(net.eval(), input_shape=(2,))
-    crit = NeuronCoverage(wrapper, threshold=1.2)
+    return wrapper, NeuronCoverage(wrapper, threshold=threshold)
+
+
+def test_a_one_round_engine_still_solves_a_condition_without_pattern_rows() -> None:
+    """A first-layer unit has no pattern to keep: one cutting-plane round solves it (x0 + x1 > 1.2 from
+    (0.5, 0.5): both up by 0.1 + margin / 2)."""
+    wrapper, crit = _sum_above(1.2)
     res = LPEngine(max_rounds=1).search(wrapper, crit, crit.conditions()[0], np.full(2, 0.5, np.float32),
                                         norm="linf", epsilon=0.3)
     assert res.reason == "ok" and res.distance == pytest.approx(0.1 + MARGIN / 2, abs=1e-6)
@@ -395,12 +400,7 @@ def test_per_map_conditions_with_the_exact_phase_alone_run_it() -> None:
 def test_a_seed_just_below_the_range_is_a_valid_start_of_the_sequential_phase() -> None:
     """The input check allows a seed 1e-6 outside the range; the sequential LP's box still holds 0 (the
     seed itself), so x0 + x1 > 1.2 from (-5e-7, 0.7) is found (element 0 up by 0.5)."""
-    net = nn.Sequential(nn.Linear(2, 1), nn.ReLU())
-    with torch.no_grad():
-        net[0].weight.fill_(1.0)
-        net[0].bias.fill_(0.0)
-    wrapper = ModelWrapper(net.eval(), input_shape=(2,))
-    crit = NeuronCoverage(wrapper, threshold=1.2)
+    wrapper, crit = _sum_above(1.2)
     res = LPEngine(exact_share=0.0).search(wrapper, crit, crit.conditions()[0],
                                            np.array([-5e-7, 0.7], np.float32), norm="linf", epsilon=0.6)
     assert res.reason == "ok" and float(res.candidate.sum()) > 1.2
