@@ -35,9 +35,23 @@ sys.path.insert(0, str(Path(__file__).parent))
 from test_replay import _miss_perturbation, assert_same_track, same_detections  # noqa: E402
 
 
-def _multi(tiny_replay):
-    config = tiny_replay.config.with_overrides(["track.tracker=multi"])
-    return config, ReplayCache.load(tiny_replay.cache.directory, config=config)
+def _multi(tiny_replay, directory=None):
+    """The cache loaded for the multi-target tracker, with a filter noise other than the default (so a
+    tracker run with the default settings would give other tracks)."""
+    config = tiny_replay.config.with_overrides(["track.tracker=multi", "track.multi_sigma_q=1.5"])
+    return config, ReplayCache.load(directory or tiny_replay.cache.directory, config=config)
+
+
+def _later_start(tiny_replay, tmp_path, start: int = 8):
+    """A copy of the tiny cache whose tracks start on frame ``start`` (same records, fewer steps): the
+    multi-target tracks that hold the targets there were born before it."""
+    where = _copy_cache(tiny_replay, tmp_path)
+    meta = json.loads((where / "meta.json").read_text())
+    truth = tiny_replay.scene.frame(start).truth
+    meta.update(start_frame=start, steps=meta["last_frame"] - start + 1,
+                targets={t: [float(v) for v in truth.position_of(int(t))] for t in meta["targets"]})
+    (where / "meta.json").write_text(json.dumps(meta))
+    return where
 
 
 def _brute_force_holder(result, xy: np.ndarray, frame: int, max_distance: float) -> int:
@@ -54,19 +68,29 @@ def _brute_force_holder(result, xy: np.ndarray, frame: int, max_distance: float)
     raise AssertionError("no track holds the target")
 
 
-def test_a_cache_loaded_for_the_multi_tracker_holds_each_target_by_its_nearest_track(tiny_replay) -> None:
-    config, cache = _multi(tiny_replay)
+@pytest.mark.parametrize("later", [False, True])
+def test_a_cache_loaded_for_the_multi_tracker_holds_each_target_by_its_nearest_track(tiny_replay, tmp_path,
+                                                                                   later: bool) -> None:
+    directory = _later_start(tiny_replay, tmp_path) if later else tiny_replay.cache.directory
+    config, cache = _multi(tiny_replay, directory)
     base = tiny_replay.cache
-    assert cache.directory == base.directory and cache.frames == base.frames
-    assert (cache.start_frame, cache.steps) == (base.start_frame, base.steps) and cache.multi is not None
+    assert cache.directory == directory and cache.frames == base.frames and cache.multi is not None
     fresh = run_multi_tracker([cache.detections[f] for f in cache.frames], config=config.track)
+    default = run_multi_tracker([cache.detections[f] for f in cache.frames],
+                                config=tiny_replay.config.with_overrides(["track.tracker=multi"]).track)
     assert [ft.frame for ft in cache.multi.frames] == list(cache.frames)
+    differs = False
     for target, xy in cache.start_points.items():
         holder = _brute_force_holder(fresh, xy, cache.start_frame, config.track.hold_distance_px)
         assert cache.multi_ids[target] == holder
         want = fresh.track(holder, from_frame=cache.start_frame, max_steps=cache.steps, target_id=target)
         assert_same_track(cache.track(target), want)
         assert cache.track(target).start_frame == cache.start_frame and len(want) == cache.steps
+        assert [st.frame for st in want.steps] == list(range(cache.start_frame, cache.last_frame + 1))
+        assert not later or cache.multi.birth(holder)[0] < cache.start_frame
+        other = default.track(holder, from_frame=cache.start_frame, max_steps=cache.steps, target_id=target)
+        differs |= not np.array_equal(other.xy, want.xy)
+    assert differs, "the setting must change the tracks for the check to mean something"
 
 
 def test_the_multi_tracker_replay_of_no_perturbation_is_the_clean_track(tiny_replay) -> None:
@@ -269,3 +293,112 @@ def test_a_replayed_window_runs_on_the_configured_precision(tiny_replay, net: st
         want = replay_detections(record, config=config, lp_heatmaps=heat)
     assert same_detections(got, want)
     assert not same_detections(got, record.detections)  # the fp32 outputs would give the clean ones
+
+
+def _followed(clean_run, attacked_run, target_id: int, from_frame: int, start_xy, start_frame: int,
+              hold: float) -> int | None:
+    """The documented identity rule, by plain loops: a track born before the attacked frame keeps its id;
+    one born on or after it is the attacked run's track born on that frame from the detection with the
+    same key; failing that, the track nearest the start point on the start frame (confirmed first)."""
+    born = key = None
+    for ft in clean_run.frames:
+        for k in range(len(ft.ids)):
+            if int(ft.ids[k]) == target_id and bool(ft.born[k]) and born is None:
+                born = ft.frame
+                key = clean_run.detections[ft.frame - clean_run.frames[0].frame].detections[
+                    int(ft.detection_index[k])].key
+    if born < from_frame:
+        return target_id
+    ft = attacked_run.frame(born)
+    dets = attacked_run.detections[born - attacked_run.frames[0].frame].detections
+    for k in range(len(ft.ids)):
+        if bool(ft.born[k]) and dets[int(ft.detection_index[k])].key == key:
+            return int(ft.ids[k])
+    try:
+        return _brute_force_holder(attacked_run, start_xy, start_frame, hold)
+    except AssertionError:
+        return None
+
+
+def _miss_on_multi(tiny_replay, cache, config, attacked: int, s: int):
+    """The miss attack on the detection the multi-target track of ``attacked`` took on step s."""
+    from wamival.validate.adversary import Adversary, make_strategy
+
+    frame = cache.frame_of_step(s)
+    step = cache.track(attacked).steps[s - 1]
+    record = cache.record(frame)
+    (attack,) = make_strategy("miss").choose(record, step, config=config)
+    clean = record.dr_windows[attack.index] if attack.net == "dr" else record.lp_windows[attack.index]
+    window, reason = Adversary(tiny_replay.models, config, "linf", 0.1).perturb(attack, clean)
+    assert reason == "ok"
+    return frame, {frame: {attack.net: {attack.index: window}}}
+
+
+@pytest.mark.parametrize(("target", "attacked", "s"), [(10, 10, 1), (10, 11, 1), (11, 10, 1), (10, 10, 3)])
+def test_a_multi_tracker_replay_follows_the_targets_track_by_the_identity_rule(tiny_replay, target: int,
+                                                                              attacked: int, s: int) -> None:
+    """Both targets' multi-target tracks are born on step 1: an attack there reruns their births."""
+    config, cache = _multi(tiny_replay)
+    frame, perturbed = _miss_on_multi(tiny_replay, cache, config, attacked, s)
+    dets = attacked_detections(cache, perturbed, models=tiny_replay.models, config=config)
+    full = run_multi_tracker([dets[f] for f in cache.frames], config=config.track)
+    tid = _followed(cache.multi, full, cache.multi_ids[target], frame, cache.start_points[target],
+                    cache.start_frame, config.track.hold_distance_px)
+    got, _ = replay_run(cache, perturbed, models=tiny_replay.models, config=config, target=target, s=s)
+    if tid is None:
+        assert len(got) == 0 and got.target_id == target and got.start_frame == cache.start_frame
+    else:
+        assert_same_track(got, full.track(tid, from_frame=cache.start_frame, max_steps=cache.steps,
+                                          target_id=target))
+
+
+def test_the_multi_tracker_identity_rule_is_exercised(tiny_replay) -> None:
+    """The identity test above must meet a track born on or after an attacked frame (not only ids kept)."""
+    config, cache = _multi(tiny_replay)
+    births = [cache.multi.birth(cache.multi_ids[t])[0] for t in cache.tracks]
+    assert max(births) >= cache.frame_of_step(1), births
+
+
+def test_a_record_with_pickled_arrays_is_refused(tiny_replay, tmp_path) -> None:
+    """Records are read without unpickling: a file holding an object array is an error, not code run."""
+    record = tiny_replay.cache.record(tiny_replay.cache.start_frame)
+    save_record(record, tmp_path / "r.npz")
+    with np.load(tmp_path / "r.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["flags"] = np.array([{"not": "data"}], dtype=object)
+    np.savez(tmp_path / "evil.npz", **arrays)
+    with pytest.raises(ValueError, match="allow_pickle=False"):
+        load_record(tmp_path / "evil.npz")
+
+
+def test_many_n_lp_windows_keep_their_members(tiny_replay, tmp_path) -> None:
+    """Four N_lp windows of 1, 2, 0 and 3 candidates read back as those groups."""
+    import dataclasses
+
+    from wamival.types import LPPlacement
+
+    record = next(r for r in map(tiny_replay.cache.record, tiny_replay.cache.frames) if len(r.lp_windows))
+    members = (np.array([0]), np.array([1, 2]), np.zeros(0, np.int64), np.array([3, 4, 5]))
+    four = dataclasses.replace(
+        record, lp=LPPlacement(np.repeat(record.lp.origins[:1], 4, axis=0), members),
+        lp_windows=np.repeat(record.lp_windows[:1], 4, axis=0),
+        lp_heatmaps=np.repeat(record.lp_heatmaps[:1], 4, axis=0))
+    save_record(four, tmp_path / "r.npz")
+    back = load_record(tmp_path / "r.npz")
+    assert [m.tolist() for m in back.lp.members] == [[0], [1, 2], [], [3, 4, 5]]
+    assert len(back.lp_windows) == 4
+
+
+def test_a_cache_directory_holds_its_meta_and_its_frames_only(tiny_replay) -> None:
+    import os
+
+    assert sorted(os.listdir(tiny_replay.cache.directory)) == ["frames", "meta.json"]
+
+
+def test_a_perturbation_before_the_first_attacked_step_is_refused(tiny_replay) -> None:
+    cache = tiny_replay.cache
+    frame = cache.frame_of_step(3)
+    with pytest.raises(ValueError, match=f"^perturbation of frame {frame} lies before step 4 \\(frame "
+                                         f"{frame + 1}\\); start the replay at the first attacked step$"):
+        replay(cache, {frame: {"dr": {}}}, models=tiny_replay.models, config=tiny_replay.config, target=10,
+               s=4)
