@@ -10,7 +10,7 @@ and the ratio with its spread from the extremes.
 
 Stages: the border strips (``border_median``), the uint8 median of the L aligned frames
 (``median_uint8``), the coarse ORB matching (``_match``), the labelling of the candidates' mask
-(``connected_components``).
+(``connected_components``), the all-frames footprint (``footprint_mask``).
 
     python bench/detect_stages.py --against fd40085~3 [--frames default|panWxH|denseWxH] [--repeats 7]
 """
@@ -125,6 +125,9 @@ def main(argv: list[str] | None = None) -> int:
             lambda: registration._match(prev.descriptors, cur.descriptors, config.registration)),
         f"labelling the candidates' mask ({len(candidates.connected_components(mask)[0])} blobs)": (
             lambda: old_cand.connected_components(mask), lambda: candidates.connected_components(mask)),
+        "footprint of the aligned frames": (
+            lambda: old_bg.footprint_mask(r.background.shape, r.cur_from_older),
+            lambda: background.footprint_mask(r.background.shape, r.cur_from_older)),
     }
     shape = frames[0].shape
     print(f"front-end stages, {shape[1]}x{shape[0]} frame, {args.against} against the working tree, "
