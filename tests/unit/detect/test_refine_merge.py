@@ -128,7 +128,8 @@ def test_the_certifier_calls_a_centroid_certain_only_where_the_detector_puts_a_d
     rec = _record(c, dr_prob, config)
     surely_kept = SimpleNamespace(stays_rejected=False, keeps_vehicle=True)
     no_peak = SimpleNamespace(possible_peaks=lambda: np.zeros(0, np.int64))
-    certifier = SimpleNamespace(dr=lambda *a, **k: surely_kept, lp=lambda *a, **k: no_peak)
+    certifier = SimpleNamespace(dr=lambda *a, **k: surely_kept, lp=lambda *a, **k: no_peak,
+                                dr_many=lambda windows, *a, **k: [surely_kept] * len(windows))
     cache = SimpleNamespace(record=lambda frame: rec)
     run = RunCertifier(cache, certifier, config, radii=False, realise=False)  # type: ignore[arg-type]
     for i in range(2):
