@@ -263,7 +263,8 @@ def test_the_edges_of_the_engines_settings_are_accepted() -> None:
         with pytest.raises(ValueError, match=f"^{key} must be one of "):
             LPEngine(**{key: "simplex"})
     for bad in ({"max_rounds": 0}, {"relinearise": 0}, {"margin": 0.0}, {"time_limit": -1.0}):
-        with pytest.raises(ValueError, match="time_limit and margin must be > 0"):
+        with pytest.raises(ValueError, match="^time_limit and margin must be > 0, max_rounds and relinearise "
+                                             ">= 1$"):
             LPEngine(**bad)
     with pytest.raises(ValueError, match="slp_steps >= 0"):
         LPEngine(slp_steps=-1)
@@ -413,9 +414,16 @@ def test_the_parametric_lp_counts_its_solves_and_keeps_to_its_clock() -> None:
 
     x0 = np.full(3, 0.5)
     lp = _LinfRowsLP(0.0 - x0, 1.0 - x0, np.zeros(3), 0.4)
-    lp.add_rows(sp.csr_matrix(np.array([[-1.0, -1.0, -1.0]])), np.array([-1.8]))  # sum(x') >= 1.8
+    lp.add_rows(sp.csr_matrix(np.array([[-1.0, -1.0, -1.0]])), np.array([-0.3]))  # sum(x' - x0) >= 0.3
     assert lp.solve(1e-9) == ("time limit", None)
     lp = _LinfRowsLP(0.0 - x0, 1.0 - x0, np.zeros(3), 0.4)
-    lp.add_rows(sp.csr_matrix(np.array([[1.0, 1.0, 1.0]])), np.array([2.0]))  # met at the seed: one solve
+    lp.add_rows(sp.csr_matrix(np.array([[1.0, 1.0, 1.0]])), np.array([0.2]))  # met at the seed: one solve
     status, z = lp.solve(10.0)
     assert status == "optimal" and z[-1] == 0.0 and lp.runs == 1
+    # two batches of rows over d = x' - x0, the second needing t > 0: sum(d) >= 0.3, d_0 >= 0.15
+    lp = _LinfRowsLP(0.0 - x0, 1.0 - x0, np.zeros(3), 0.4)
+    lp.add_rows(sp.csr_matrix(np.array([[1.0, 1.0, 1.0]])), np.array([0.6]))
+    lp.add_rows(sp.csr_matrix(np.array([[-1.0, -1.0, -1.0], [-1.0, 0.0, 0.0]])), np.array([-0.3, -0.15]))
+    status, z = lp.solve(10.0)
+    assert lp.n_rows == 3 and status == "optimal" and z[-1] == pytest.approx(0.15, abs=1e-9)
+    assert lp.runs >= 2  # t = 0, then the steps to the root
