@@ -197,7 +197,16 @@ EQUIVALENT: tuple[tuple[str, str], ...] = (
     (r"return \"time limit\", 1\.0, 0\.0|modelStatusToString\(status\), [01]\.0, [01]\.0, np\.zeros\([01]\)",
      "a failed solve's phi, slope and point are not read"),
     (r"np\.array\(\[len\(m\) for m in members\], \)", "NumPy's default integer is int64 on this platform"),
-    (r"progress\(frames, desc=\"clean run\"", "the progress bar's total only (display)"),
+    (r"progress\(frames, (total=last, )?desc=", "the progress bar's total, text or visibility (display)"),
+    (r"\"lp_members\": .* else np\.zeros\(0, None\)",
+     "with no N_lp window the loader makes no member groups, whatever the empty array's dtype"),
+    (r"\"(det_score|det_regressed|frame|flags|cur_from_prev)\": .*np\.(array|asarray)\((.*), (None)?\)",
+     "NumPy infers the same dtype from these values (Python floats, bools, an int, strs; a float64 "
+     "homography); an empty flags array reads back as no flags"),
+    (r"strict=False\)$", "zip of arrays written together, one row per detection"),
+    (r"attacked\.track\(same, from_frame=cache\.start_frame, target_id=target\)",
+     "the cache's frames end at the track's last step: at most steps steps from the start frame"),
+    (r"idx = np\.array\(sorted\((dr|lp)\), None\)", "NumPy's default integer for Python ints is int64"),
     (r"make_criterion\(self\.criterion, self\.wrapper\(net\), seed=None\)",
      "the seed only samples per-neuron MC/DC pairs; the adversary's criteria are per feature map "
      "(all pairs)"),

@@ -238,6 +238,7 @@ def test_a_cache_is_built_from_the_frames_it_needs_and_records_what_it_was_built
     cache = build_cache(scene, tmp_path / "c", config=config, models=models, start_frame=3, steps=2,
                         start_points=points, key=key, show_progress=False)
     assert (cache.first_frame, cache.last_frame, cache.start_frame, cache.steps) == (1, 4, 3, 2)
+    assert sorted(p.name for p in (tmp_path / "c").iterdir()) == ["frames", "meta.json"]
     assert sorted(p.name for p in (tmp_path / "c" / "frames").iterdir()) == [
         f"frame{f:06d}.npz" for f in range(1, 5)]
     meta = json.loads((tmp_path / "c" / "meta.json").read_text())
