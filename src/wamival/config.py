@@ -275,15 +275,16 @@ class TrackConfig:
     # Tracks CSV (wamival track --all) and evaluate: also write a deleted track's coasted steps after its
     # last detection (false positives where a vehicle stopped or left the frame)
     multi_write_tails: bool = False
-    imm_sigma_q: float = 10.0
-    imm_enter: float = 0.1
+    imm_sigma_q: float = 7.0
+    imm_enter: float = 0.05
     imm_leave: float = 0.15
     # Multi-frame association (wamival.track.multi): each track's choice on frame t (a miss or one of
     # its gated detections) is priced with the least cost of its best continuation over the next
     # multi_lookahead frames (0 = single-frame assignment), keeping the multi_lookahead_branches
     # cheapest detections per path and frame; multi_lookahead_tracks "confirmed" (only confirmed tracks
     # look ahead) or "all". A frame's tracks are then known multi_lookahead frames later. Session 4
-    # (seeds 3-7): look-ahead 2, confirmed tracks, with prob_detect 0.9 -> 0.8 and confirm_window 4 -> 5.
+    # (seeds 3-7): look-ahead 2, confirmed tracks, with prob_detect 0.9 -> 0.8, confirm_window 4 -> 5,
+    # imm_sigma_q 10 -> 7 and imm_enter 0.1 -> 0.05 (a coast's gate grows less).
     multi_lookahead: int = 2
     multi_lookahead_branches: int = 3
     multi_lookahead_tracks: str = "confirmed"
