@@ -427,3 +427,52 @@ def test_the_parametric_lp_counts_its_solves_and_keeps_to_its_clock() -> None:
     status, z = lp.solve(10.0)
     assert lp.n_rows == 3 and status == "optimal" and z[-1] == pytest.approx(0.15, abs=1e-9)
     assert lp.runs >= 2  # t = 0, then the steps to the root
+
+
+def _shrinking_map() -> tuple[ModelWrapper, MCDC]:
+    """(1, 2, 2) -> 1x1 conv a = x - 0.5 -> ReLU -> 2x2 conv d = 0.1 - mean(relu(a)): per-map sign-value
+    on (a -> d). From x = (0.5, 0.5, 0.5, 0) the map is off; flipping it on while d shrinks to at most
+    half (0 <= d' <= 0.05) needs mean(relu(a)) in [0.05, 0.1]. The exact phase encodes the flipped map
+    as wholly on, mean(a) in [0.05, 0.1]: its minimal answer lifts every element by 0.175 and leaves one
+    neuron off, where relu(a) > a, so the concrete d' is below 0 and the answer is not confirmed."""
+    net = nn.Sequential(nn.Conv2d(1, 1, 1), nn.ReLU(), nn.Conv2d(1, 1, 2))
+    with torch.no_grad():
+        net[0].weight.fill_(1.0)
+        net[0].bias.fill_(-0.5)
+        net[2].weight.fill_(-0.25)
+        net[2].bias.fill_(0.1)
+    wrapper = ModelWrapper(net.eval(), input_shape=(1, 2, 2))
+    return wrapper, MCDC(wrapper, "sv", granularity="feature")
+
+
+@pytest.mark.parametrize("max_solves", [None, 4])
+def test_an_unconfirmed_exact_answer_moves_the_linearisation_point(max_solves) -> None:
+    wrapper, crit = _shrinking_map()
+    x0 = np.array([[[0.5, 0.5], [0.5, 0.0]]], np.float32)
+    cond = crit.conditions()[0]
+    solves = []
+    for relinearise in (1, 3):
+        engine = LPEngine(exact_share=1.0, relinearise=relinearise, time_limit=30.0, max_solves=max_solves)
+        res = engine.search(wrapper, crit, cond, x0, norm="linf", epsilon=0.4)
+        assert res.candidate is None and res.distance == math.inf
+        assert "the LP solution is not confirmed by the concrete forward pass" in res.reason
+        solves.append(len(engine.solve_times))
+    assert solves[1] > solves[0]  # the later linearisation points were solved too
+    if max_solves is not None:
+        assert solves[1] <= max_solves
+
+
+def test_no_sequential_step_runs_when_there_are_none() -> None:
+    """Per-map sign-sign (test_engines' known answer) goes straight to the sequential phase: with no step
+    it ends at once without a candidate; one step finds it."""
+    from test_engines import _two_map_net
+
+    wrapper = ModelWrapper(_two_map_net(), input_shape=(1, 2, 2))
+    crit = make_criterion("ss", wrapper, granularity="feature")
+    (cond,) = crit.conditions()
+    x0 = np.full((1, 2, 2), 0.45, np.float32)
+    none = LPEngine(slp_steps=0)
+    assert none.search(wrapper, crit, cond, x0, norm="linf", epsilon=0.2).candidate is None
+    assert none.solve_times == []
+    one = LPEngine(slp_steps=1).search(wrapper, crit, cond, x0, norm="linf", epsilon=0.2)
+    assert one.reason == "ok"
