@@ -240,7 +240,11 @@ def border_median(aligned: np.ndarray, background: np.ndarray, valid: np.ndarray
     runs = [seen_columns(np.linalg.inv(hom), (h, w)) for hom in cur_from_olders]
     first = np.stack([f for f, _ in runs])
     last = np.stack([e for _, e in runs])
-    outside = np.flatnonzero(~valid.reshape(-1))
+    # the pixels outside, found a block of rows at a time: a full-frame temporary (120 MB on a WPAFB
+    # frame) cost fresh pages on every frame
+    block = max(1, BORDER_CHUNK // max(1, w))
+    outside = np.concatenate([np.flatnonzero(~valid[y0:y0 + block].reshape(-1)) + y0 * w
+                              for y0 in range(0, h, block)])
     stack_rows = n | 1  # an odd stack (one more row for even L), so its middle is one value
     flat_aligned = aligned.reshape(n, -1)
     flat_background, flat_valid = background.reshape(-1), valid.reshape(-1)
