@@ -12,7 +12,8 @@ Usage (the scene defaults to the 512x512 test scene, written to a temporary dire
 
     PYTHONPATH=src nice -n 10 python bench/image_threat.py --s 3 --k 4 --repeats 5
     PYTHONPATH=src nice -n 10 python bench/image_threat.py --scene out/demo/scene --start-frame 6 \\
-        --steps 30 --target 560 --s 9 --k 4 --repeats 5
+        --steps 30 --target 560 --s 9 --k 4 --repeats 5 --patch-px 64 --budget 25.5 --threads 1
+        # --patience 99: every round runs (session 3's search), the baseline of image.patience
 """
 
 from __future__ import annotations
@@ -52,6 +53,8 @@ def main() -> int:
     parser.add_argument("--budget", type=float, default=40.0, help="grey levels (window: budget / 255)")
     parser.add_argument("--region", default="patch")
     parser.add_argument("--patch-px", type=int, default=48)
+    parser.add_argument("--patience", type=int, default=None,
+                        help="image.patience (default ImageThreat's; above image.rounds: every round runs)")
     parser.add_argument("--repeats", type=int, default=MIN_REPEATS)
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
@@ -93,6 +96,8 @@ def main() -> int:
     )
     cache_s = time.perf_counter() - t0
     threat = ImageThreat(region=args.region, patch_px=args.patch_px)
+    if args.patience is not None:
+        threat = dataclasses.replace(threat, patience=args.patience)
     first = cache.frame_of_step(args.s)
 
     def window_run():
@@ -158,6 +163,7 @@ def main() -> int:
                 "budget_levels": args.budget,
                 "region": args.region,
                 "patch_px": args.patch_px,
+                "patience": threat.patience,
                 "torch_threads": args.threads,
                 "cache_s": round(cache_s, 1),
                 "window_s": window_t.format(),
