@@ -304,9 +304,12 @@ def likelihood_costs(
     s = innovation_covariances(pred_cov, R=R)
     log_det = np.log(s[:, 0, 0] * s[:, 1, 1] - s[:, 0, 1] * s[:, 1, 0])
     pair = distance**2 + log_det[rows] + 2 * np.log(2 * np.pi) - 2 * np.log(prob_detect / clutter_density)
-    prob_gate = -np.expm1(-0.5 * gate**2)
-    miss = np.full(len(pred_cov), -2 * np.log1p(-prob_detect * prob_gate))
-    return pair, miss
+    return pair, np.full(len(pred_cov), _miss_cost(gate, prob_detect))
+
+
+def _miss_cost(gate: float, prob_detect: float) -> float:
+    """-2 ln(1 - P_D P_G), P_G = 1 - exp(-gate^2 / 2): the likelihood cost of a miss (one per track)."""
+    return float(-2 * np.log1p(-prob_detect * -np.expm1(-0.5 * gate**2)))
 
 
 class MultiTargetTracker:
@@ -340,6 +343,7 @@ class MultiTargetTracker:
             self.initial_mode_prob = np.ones(1)
         self._state = _State(mean=np.zeros((0, len(self.Q), 4)), cov=np.zeros((0, len(self.Q), 4, 4)),
                              mode_prob=np.zeros((0, len(self.Q))))
+        self._frames: dict[int, tuple[FrameDetections, np.ndarray, cKDTree | None]] = {}
 
     def _modal_gate_pairs(
         self, idx: np.ndarray, modal_mean: np.ndarray, modal_cov: np.ndarray, pred_mean: np.ndarray,
@@ -352,6 +356,8 @@ class MultiTargetTracker:
         widest = np.argmax(s[..., 0, 0] * s[..., 1, 1] - s[..., 0, 1] * s[..., 1, 0], axis=1)
         rows, cols, _ = gate_pairs(modal_mean[idx, widest], modal_cov[idx, widest], xy, R=self.R,
                                    gate=self.config.multi_gate, tree=tree)
+        if pred_mean is None:
+            return rows, cols, None
         y = xy[cols] - pred_mean[idx[rows], :2]
         s_inv = inverse_2x2(innovation_covariances(pred_cov[idx], R=self.R))[rows]
         return rows, cols, np.sqrt(np.einsum("pi,pij,pj->p", y, s_inv, y))
@@ -369,12 +375,13 @@ class MultiTargetTracker:
         """The last frame stepped, None before the first."""
         return self._state.frame
 
-    def _predict(self, mean: np.ndarray, cov: np.ndarray, mode_prob: np.ndarray, fd: FrameDetections
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _predict(self, mean: np.ndarray, cov: np.ndarray, mode_prob: np.ndarray, fd: FrameDetections,
+                 moments: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Carry K tracks' modal states (K, M, 4) / (K, M, 4, 4) into ``fd``'s frame, mix and predict.
 
         Returns the predicted modal means and covariances, the predicted mode probabilities (K, M), and
-        the moment-matched prediction (K, 4) / (K, 4, 4)."""
+        the moment-matched prediction (K, 4) / (K, 4, 4) (None, None for an IMM with ``moments``
+        false)."""
         n_tracks, n_modes = mean.shape[:2]
         if n_tracks and fd.cur_from_prev is not None:
             try:
@@ -395,7 +402,7 @@ class MultiTargetTracker:
         for m in range(n_modes):
             modal_mean[:, m], modal_cov[:, m] = predict_states(mean[:, m], cov[:, m], F=self.F, Q=self.Q[m])
         if n_modes > 1:
-            pred_mean, pred_cov = combine(modal_mean, modal_cov, mode_prior)
+            pred_mean, pred_cov = combine(modal_mean, modal_cov, mode_prior) if moments else (None, None)
         else:
             pred_mean, pred_cov = modal_mean[:, 0], modal_cov[:, 0]
         return modal_mean, modal_cov, mode_prior, pred_mean, pred_cov
@@ -415,8 +422,12 @@ class MultiTargetTracker:
                                        tree=tree)
         if cfg.multi_cost == "distance":
             return rows, cols, d, d, np.full(len(idx), cfg.multi_gate)
-        cost, miss = likelihood_costs(rows, d, pred_cov[idx], R=self.R, gate=cfg.multi_gate,
-                                      prob_detect=cfg.prob_detect, clutter_density=cfg.clutter_per_mpx * 1e-6)
+        if pred_cov is None:  # an IMM's likelihood costs need only its modes (the continuation)
+            cost, miss = np.zeros(len(rows)), np.full(len(idx), _miss_cost(cfg.multi_gate, cfg.prob_detect))
+        else:
+            cost, miss = likelihood_costs(rows, d, pred_cov[idx], R=self.R, gate=cfg.multi_gate,
+                                          prob_detect=cfg.prob_detect,
+                                          clutter_density=cfg.clutter_per_mpx * 1e-6)
         if modal_mean.shape[1] > 1 and len(rows):
             tracks = idx[rows]
             log_l = mixture_log_likelihoods(
@@ -438,6 +449,15 @@ class MultiTargetTracker:
             prob = mode_probabilities(mode_prior, mode_log_likelihoods(modal_mean, modal_cov, z, R=self.R))
         return post_mean, post_cov, prob
 
+    def _positions(self, fd: FrameDetections) -> tuple[np.ndarray, cKDTree | None]:
+        """A frame's detection positions (D, 2) and their k-d tree (None without detections), built
+        once per frame object: a frame is the current one once and a future one L times."""
+        cached = self._frames.get(fd.frame)
+        if cached is None or cached[0] is not fd:
+            xy = fd.xy.reshape(-1, 2).astype(np.float64)
+            cached = self._frames[fd.frame] = (fd, xy, cKDTree(xy) if len(xy) else None)
+        return cached[1], cached[2]
+
     def _continuation(self, modal_mean: np.ndarray, modal_cov: np.ndarray, mode_prob: np.ndarray,
                       future: Sequence[FrameDetections]) -> np.ndarray:
         """The least cost of each of H hypotheses (modal states after this frame) over the frames
@@ -449,11 +469,17 @@ class MultiTargetTracker:
         acc = np.zeros(n)
         best = np.zeros(n) if not future else np.full(n, np.inf)
         branches = self.config.multi_lookahead_branches
+        # an IMM's likelihood costs need no moment-matched prediction (its distances are not used here)
+        moments = modal_mean.shape[1] == 1 or self.config.multi_cost != "likelihood"
         for k, fd in enumerate(future):
-            xy = fd.xy.reshape(-1, 2).astype(np.float64)
-            mm, mc, prior, pm, pc = self._predict(modal_mean, modal_cov, mode_prob, fd)
-            rows, cols, _, cost, miss = self._costs(np.arange(len(mm)), mm, mc, prior, pm, pc, xy,
-                                                    cKDTree(xy) if len(xy) else None)
+            xy, tree = self._positions(fd)
+            mm, mc, prior, pm, pc = self._predict(modal_mean, modal_cov, mode_prob, fd, moments)
+            rows, cols, _, cost, miss = self._costs(np.arange(len(mm)), mm, mc, prior, pm, pc, xy, tree)
+            if k == len(future) - 1:
+                # the least cost over every pair of a hypothesis is the least of its cheapest branches
+                parent = np.concatenate([np.arange(len(mm)), rows])
+                np.minimum.at(best, root[parent], acc[parent] + np.concatenate([miss, cost]))
+                break
             if len(rows):
                 order = np.lexsort((cost, rows))
                 rows, cols, cost = rows[order], cols[order], cost[order]
@@ -462,9 +488,6 @@ class MultiTargetTracker:
                 rows, cols, cost = rows[keep], cols[keep], cost[keep]
             parent = np.concatenate([np.arange(len(mm)), rows])
             total = acc[parent] + np.concatenate([miss, cost])
-            if k == len(future) - 1:
-                np.minimum.at(best, root[parent], total)
-                break
             post_mean, post_cov, post_prob = self._update(mm[rows], mc[rows], prior[rows], xy[cols])
             modal_mean = np.concatenate([mm, post_mean])
             modal_cov = np.concatenate([mc, post_cov])
@@ -499,7 +522,9 @@ class MultiTargetTracker:
                     f"frames out of order: frame {later.frame} after frame {fd.frame + k}; give the "
                     "detections of consecutive frames in order"
                 )
-        xy = fd.xy.reshape(-1, 2).astype(np.float64)
+        # keep the positions of this frame and the ones after it only
+        self._frames = {f: c for f, c in self._frames.items() if fd.frame <= f <= fd.frame + len(future)}
+        xy, tree = self._positions(fd)
         n_det = len(xy)
         missing = fd.cur_from_prev is None
         n_tracks, n_modes = st.mean.shape[:2]
@@ -508,7 +533,6 @@ class MultiTargetTracker:
         assigned = np.full(n_tracks, -1, np.int64)
         distance = np.full(n_tracks, np.inf)
         free = np.ones(n_det, bool)
-        tree = cKDTree(xy) if n_det else None
         groups = (st.confirmed, ~st.confirmed) if cfg.multi_association == "confirmed_first" else (
             np.ones_like(st.confirmed),)
         for group in groups:
