@@ -80,11 +80,15 @@ def mix(
     """
     c = probs @ transition
     weight = probs[:, :, None] * transition[None] / c[:, None, :]  # [k, i, j] = mu_(i|j)
-    mixed = np.einsum("kij,kin->kjn", weight, means)
+    # the sums over the modes i written out in order (the numbers of einsum "kij,kin->kjn" and
+    # "kij,kimn->kjmn", several times faster on the few modes)
+    mixed = weight[:, 0, :, None] * means[:, 0, None]
+    moment = weight[:, 0, :, None, None] * covs[:, 0, None]
+    for i in range(1, means.shape[1]):
+        mixed = mixed + weight[:, i, :, None] * means[:, i, None]
+        moment = moment + weight[:, i, :, None, None] * covs[:, i, None]
     spread = means[:, :, None, :] - mixed[:, None, :, :]  # [k, i, j, n] = x_i - x0_j
-    mixed_cov = np.einsum("kij,kimn->kjmn", weight, covs) + (
-        weight[..., None, None] * spread[..., :, None] * spread[..., None, :]
-    ).sum(axis=1)
+    mixed_cov = moment + (weight[..., None, None] * spread[..., :, None] * spread[..., None, :]).sum(axis=1)
     return mixed, 0.5 * (mixed_cov + mixed_cov.transpose(0, 1, 3, 2)), c
 
 

@@ -312,6 +312,21 @@ def _miss_cost(gate: float, prob_detect: float) -> float:
     return float(-2 * np.log1p(-prob_detect * -np.expm1(-0.5 * gate**2)))
 
 
+def _pair_log_likelihoods(modal_s: np.ndarray, rows: np.ndarray, modal_xy: np.ndarray, z: np.ndarray
+                          ) -> np.ndarray:
+    """:func:`~wamival.track.imm.mode_log_likelihoods` of P pairs, from the K tracks' modal innovation
+    covariances ``modal_s`` (K, M, 2, 2) (inverted once per track, not once per pair), each pair's track
+    ``rows`` (P,), its track's predicted modal positions ``modal_xy`` (P, M, 2) and detection ``z`` (P, 2):
+    the same operations on the same numbers, so the same values."""
+    n_tracks, n_modes = modal_s.shape[:2]
+    flat = modal_s.reshape(-1, 2, 2)
+    s_inv = inverse_2x2(flat).reshape(n_tracks, n_modes, 2, 2)[rows].reshape(-1, 2, 2)
+    log_det = np.log(flat[:, 0, 0] * flat[:, 1, 1] - flat[:, 0, 1] * flat[:, 1, 0]).reshape(n_tracks, n_modes)
+    y = (z[:, None, :] - modal_xy).reshape(-1, 2)
+    d2 = np.einsum("pi,pij,pj->p", y, s_inv, y)
+    return (-0.5 * (d2 + log_det[rows].reshape(-1)) - np.log(2 * np.pi)).reshape(len(rows), n_modes)
+
+
 class MultiTargetTracker:
     """The multi-target tracker; :meth:`step` takes one frame's detections after another.
 
@@ -348,19 +363,20 @@ class MultiTargetTracker:
     def _modal_gate_pairs(
         self, idx: np.ndarray, modal_mean: np.ndarray, modal_cov: np.ndarray, pred_mean: np.ndarray,
         pred_cov: np.ndarray, xy: np.ndarray, tree: cKDTree,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
         """The pairs of tracks ``idx`` inside the gate of each track's widest mode (largest ``|S|``; the
         manoeuvre mode but for a track just born), sorted by track then detection, with the
-        Mahalanobis distance under each track's combined prediction."""
+        Mahalanobis distance under each track's combined prediction (None without it), and the modes'
+        innovation covariances (len(idx), M, 2, 2)."""
         s = innovation_covariances(modal_cov[idx].reshape(-1, 4, 4), R=self.R).reshape(len(idx), -1, 2, 2)
         widest = np.argmax(s[..., 0, 0] * s[..., 1, 1] - s[..., 0, 1] * s[..., 1, 0], axis=1)
         rows, cols, _ = gate_pairs(modal_mean[idx, widest], modal_cov[idx, widest], xy, R=self.R,
                                    gate=self.config.multi_gate, tree=tree)
         if pred_mean is None:
-            return rows, cols, None
+            return rows, cols, None, s
         y = xy[cols] - pred_mean[idx[rows], :2]
         s_inv = inverse_2x2(innovation_covariances(pred_cov[idx], R=self.R))[rows]
-        return rows, cols, np.sqrt(np.einsum("pi,pij,pj->p", y, s_inv, y))
+        return rows, cols, np.sqrt(np.einsum("pi,pij,pj->p", y, s_inv, y)), s
 
     def snapshot(self) -> _State:
         """A copy of the state after the last frame (for :meth:`restore`)."""
@@ -409,44 +425,49 @@ class MultiTargetTracker:
 
     def _costs(self, idx: np.ndarray, modal_mean: np.ndarray, modal_cov: np.ndarray, mode_prior: np.ndarray,
                pred_mean: np.ndarray, pred_cov: np.ndarray, xy: np.ndarray, tree: cKDTree | None
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
         """The gated pairs of tracks ``idx`` (rows index ``idx``) with detections ``xy``, their
-        Mahalanobis distances and costs, and each track's cost of a miss (``multi_cost``)."""
+        Mahalanobis distances and costs, each track's cost of a miss (``multi_cost``), and with the
+        IMM's likelihood costs each pair's modal log-likelihoods (P, M) (None otherwise)."""
         cfg = self.config
+        modal_s = None
         if tree is None:
             rows, cols, d = np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
         elif modal_mean.shape[1] > 1:
-            rows, cols, d = self._modal_gate_pairs(idx, modal_mean, modal_cov, pred_mean, pred_cov, xy, tree)
+            rows, cols, d, modal_s = self._modal_gate_pairs(idx, modal_mean, modal_cov, pred_mean, pred_cov,
+                                                            xy, tree)
         else:
             rows, cols, d = gate_pairs(pred_mean[idx], pred_cov[idx], xy, R=self.R, gate=cfg.multi_gate,
                                        tree=tree)
         if cfg.multi_cost == "distance":
-            return rows, cols, d, d, np.full(len(idx), cfg.multi_gate)
+            return rows, cols, d, d, np.full(len(idx), cfg.multi_gate), None
         if pred_cov is None:  # an IMM's likelihood costs need only its modes (the continuation)
             cost, miss = np.zeros(len(rows)), np.full(len(idx), _miss_cost(cfg.multi_gate, cfg.prob_detect))
         else:
             cost, miss = likelihood_costs(rows, d, pred_cov[idx], R=self.R, gate=cfg.multi_gate,
                                           prob_detect=cfg.prob_detect,
                                           clutter_density=cfg.clutter_per_mpx * 1e-6)
+        modal_log_l = None
         if modal_mean.shape[1] > 1 and len(rows):
             tracks = idx[rows]
-            log_l = mixture_log_likelihoods(
-                mode_prior[tracks],
-                mode_log_likelihoods(modal_mean[tracks], modal_cov[tracks], xy[cols], R=self.R),
-            )
+            modal_log_l = _pair_log_likelihoods(modal_s, rows, modal_mean[tracks, :, :2], xy[cols])
+            log_l = mixture_log_likelihoods(mode_prior[tracks], modal_log_l)
             cost = -2 * (log_l + np.log(cfg.prob_detect / (cfg.clutter_per_mpx * 1e-6)))
-        return rows, cols, d, cost, miss
+        return rows, cols, d, cost, miss, modal_log_l
 
-    def _update(self, modal_mean: np.ndarray, modal_cov: np.ndarray, mode_prior: np.ndarray, z: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _update(self, modal_mean: np.ndarray, modal_cov: np.ndarray, mode_prior: np.ndarray, z: np.ndarray,
+                modal_log_l: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Every mode of K predicted tracks updated with one detection each (z: (K, 2)), and the mode
-        probabilities after it."""
+        probabilities after it (from ``modal_log_l`` (K, M), the modes' log-likelihoods of z, when
+        given)."""
         post_mean, post_cov = np.empty_like(modal_mean), np.empty_like(modal_cov)
         for m in range(modal_mean.shape[1]):
             post_mean[:, m], post_cov[:, m] = update_states(modal_mean[:, m], modal_cov[:, m], z, R=self.R)
         prob = mode_prior
         if modal_mean.shape[1] > 1:
-            prob = mode_probabilities(mode_prior, mode_log_likelihoods(modal_mean, modal_cov, z, R=self.R))
+            if modal_log_l is None:
+                modal_log_l = mode_log_likelihoods(modal_mean, modal_cov, z, R=self.R)
+            prob = mode_probabilities(mode_prior, modal_log_l)
         return post_mean, post_cov, prob
 
     def _positions(self, fd: FrameDetections) -> tuple[np.ndarray, cKDTree | None]:
@@ -474,7 +495,8 @@ class MultiTargetTracker:
         for k, fd in enumerate(future):
             xy, tree = self._positions(fd)
             mm, mc, prior, pm, pc = self._predict(modal_mean, modal_cov, mode_prob, fd, moments)
-            rows, cols, _, cost, miss = self._costs(np.arange(len(mm)), mm, mc, prior, pm, pc, xy, tree)
+            rows, cols, _, cost, miss, modal_log_l = self._costs(np.arange(len(mm)), mm, mc, prior, pm, pc,
+                                                                 xy, tree)
             if k == len(future) - 1:
                 # the least cost over every pair of a hypothesis is the least of its cheapest branches
                 parent = np.concatenate([np.arange(len(mm)), rows])
@@ -482,13 +504,13 @@ class MultiTargetTracker:
                 break
             if len(rows):
                 order = np.lexsort((cost, rows))
+                first = np.searchsorted(rows[order], rows[order])
+                order = order[np.arange(len(rows)) - first < branches]
                 rows, cols, cost = rows[order], cols[order], cost[order]
-                first = np.searchsorted(rows, rows)
-                keep = np.arange(len(rows)) - first < branches
-                rows, cols, cost = rows[keep], cols[keep], cost[keep]
+                modal_log_l = None if modal_log_l is None else modal_log_l[order]
             parent = np.concatenate([np.arange(len(mm)), rows])
             total = acc[parent] + np.concatenate([miss, cost])
-            post_mean, post_cov, post_prob = self._update(mm[rows], mc[rows], prior[rows], xy[cols])
+            post_mean, post_cov, post_prob = self._update(mm[rows], mc[rows], prior[rows], xy[cols], modal_log_l)
             modal_mean = np.concatenate([mm, post_mean])
             modal_cov = np.concatenate([mc, post_cov])
             mode_prob = np.concatenate([prior, post_prob])
@@ -539,10 +561,11 @@ class MultiTargetTracker:
             idx = np.flatnonzero(group)
             if not len(idx) or not free.any():
                 continue
-            rows, cols, d, cost, miss = self._costs(idx, modal_mean, modal_cov, mode_prior, pred_mean,
-                                                    pred_cov, xy, tree)
+            rows, cols, d, cost, miss, modal_log_l = self._costs(idx, modal_mean, modal_cov, mode_prior,
+                                                                 pred_mean, pred_cov, xy, tree)
             ok = free[cols]
             rows, cols, d, cost = rows[ok], cols[ok], d[ok], cost[ok]
+            modal_log_l = None if modal_log_l is None else modal_log_l[ok]
             looking = (st.confirmed[idx[rows]] if cfg.multi_lookahead_tracks == "confirmed"
                        else np.ones(len(rows), bool))
             if future and looking.any():
@@ -550,8 +573,9 @@ class MultiTargetTracker:
                 # misses' coasted ones of the tracks with a choice to make
                 choosing = np.unique(rows[looking])
                 tracks = idx[rows[looking]]
-                post_mean, post_cov, post_prob = self._update(modal_mean[tracks], modal_cov[tracks],
-                                                              mode_prior[tracks], xy[cols[looking]])
+                post_mean, post_cov, post_prob = self._update(
+                    modal_mean[tracks], modal_cov[tracks], mode_prior[tracks], xy[cols[looking]],
+                    None if modal_log_l is None else modal_log_l[looking])
                 later = self._continuation(
                     np.concatenate([post_mean, modal_mean[idx[choosing]]]),
                     np.concatenate([post_cov, modal_cov[idx[choosing]]]),
