@@ -14,8 +14,10 @@ import numpy as np
 import pytest
 
 from wamival.config import Config, TrackConfig
+from wamival.track.imm import mix, mixture_log_likelihoods, mode_log_likelihoods, mode_probabilities
 from wamival.track.kalman import (
     carry_state,
+    carry_states,
     constant_velocity_model,
     mahalanobis,
     measurement_model,
@@ -78,6 +80,69 @@ def test_the_continuation_is_the_cheapest_of_every_path(seed: int) -> None:
     means, covs = np.stack([m for m, _ in hyps]), np.stack([p for _, p in hyps])
     got = tracker._continuation(means[:, None], covs[:, None], np.ones((3, 1)), future)
     want = [_brute_force(m, p, future, cfg) for m, p in hyps]
+    np.testing.assert_allclose(got, want, rtol=1e-9)
+    assert np.isfinite(want).all() and min(want) < 3 * -2 * np.log(1 - 0.8)  # some path takes detections
+
+
+def _brute_force_imm(means: np.ndarray, covs: np.ndarray, probs: np.ndarray, future: list[FrameDetections],
+                     tracker: MultiTargetTracker) -> float:
+    """The least cost over every path of one IMM hypothesis (modal means (M, 4), covariances (M, 4, 4),
+    mode probabilities (M,)), one path at a time through the IMM's public steps (checked against
+    filterpy in test_imm.py): carry, mix, predict each mode; a detection is allowed inside the gate of
+    the widest mode and costs -2 ln of P_D sum_m c_m N_m(z) / lambda, a miss -2 ln(1 - P_D P_G)."""
+    cfg = tracker.config
+    lam = cfg.clutter_per_mpx * 1e-6
+    miss_cost = -2 * np.log(1 - cfg.prob_detect * (1 - np.exp(-cfg.multi_gate**2 / 2)))
+    n_modes = len(probs)
+    best = np.inf
+    for path in itertools.product(*[[None, *range(len(fd))] for fd in future]):
+        m, p, c, total = means, covs, probs, 0.0
+        for fd, choice in zip(future, path, strict=True):
+            m, p = carry_states(m, p, fd.cur_from_prev, carry_velocity=cfg.carry_velocity)
+            m, p, c = (a[0] for a in mix(m[None], p[None], c[None], transition=tracker.transition))
+            m, p = (np.stack(x) for x in zip(*(predict(m[j], p[j], F=tracker.F, Q=tracker.Q[j])
+                                              for j in range(n_modes)), strict=True))
+            if choice is None:
+                total += miss_cost
+                continue
+            z = fd.xy[choice]
+            widest = int(np.argmax([np.linalg.det(p[j][:2, :2] + tracker.R) for j in range(n_modes)]))
+            h_mat, _ = measurement_model(cfg.multi_sigma_r)
+            if not mahalanobis(m[widest], p[widest], z, H=h_mat, R=tracker.R) < cfg.multi_gate:
+                total = np.inf
+                break
+            log_n = mode_log_likelihoods(m[None], p[None], z[None], R=tracker.R)
+            total += -2 * (mixture_log_likelihoods(c[None], log_n)[0] + np.log(cfg.prob_detect / lam))
+            c = mode_probabilities(c[None], log_n)[0]
+            m, p = (np.stack(x) for x in zip(*(update(m[j], p[j], z, H=h_mat, R=tracker.R)
+                                              for j in range(n_modes)), strict=True))
+        best = min(best, total)
+    return best
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_imm_continuation_is_the_cheapest_of_every_path(seed: int) -> None:
+    """The IMM with the likelihood cost (the defaults), whose continuation takes its costs from the modes
+    alone (no moment-matched prediction): the least cost of every path enumerated one at a time."""
+    rng = np.random.default_rng(100 + seed)
+    cfg = TrackConfig(tracker="multi", multi_motion="imm", multi_cost="likelihood", multi_lookahead=3,
+                      multi_lookahead_branches=10)
+    tracker = MultiTargetTracker(cfg)
+    shift = np.array([[1.0, 0.01, 2.0], [-0.01, 1.0, -1.0], [0.0, 0.0, 1.0]])
+    means, covs, probs = [], [], []
+    for _ in range(3):
+        centre, vel = rng.uniform(90, 110, 2), rng.normal(0, 3, 2)
+        modal = [np.r_[centre + rng.normal(0, 1, 2), vel + rng.normal(0, 1, 2)] for _ in range(2)]
+        means.append(np.stack(modal))
+        covs.append(np.stack([(a := rng.normal(0, 1, (4, 4))) @ a.T + np.eye(4) * (1 + 3 * j) for j in range(2)]))
+        probs.append(np.array([0.7, 0.3]) if seed % 2 else np.array([0.95, 0.05]))
+    future = []
+    for k in range(3):
+        centre = np.array([100.0, 100.0]) + 3 * (k + 1)
+        future.append(_frame(2 + k, [tuple(p) for p in centre + rng.normal(0, 4, (3, 2))], shift))
+    means, covs, probs = np.stack(means), np.stack(covs), np.stack(probs)
+    got = tracker._continuation(means, covs, probs, future)
+    want = [_brute_force_imm(means[i], covs[i], probs[i], future, tracker) for i in range(3)]
     np.testing.assert_allclose(got, want, rtol=1e-9)
     assert np.isfinite(want).all() and min(want) < 3 * -2 * np.log(1 - 0.8)  # some path takes detections
 
