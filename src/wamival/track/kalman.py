@@ -333,6 +333,17 @@ def carry_states(
             f"cur_from_prev maps the track position {pos[bad[0]].tolist()} to infinity or behind the "
             f"camera (w = {w[bad[0]]:.3g}); the homography does not fit this frame pair"
         )
+    if h[2, 0] == 0 and h[2, 1] == 0 and h[2, 2] == 1:
+        # an affine homography: w = 1 and one Jacobian diag(h[:2, :2], h[:2, :2]) for every state, the
+        # numbers the general form below gives it (whose velocity rows' position block is then zero)
+        jac = h[:2, :2]
+        g = np.zeros((4, 4))
+        g[:2, :2] = jac
+        g[2:, 2:] = jac if carry_velocity else np.eye(2)
+        new_vel = np.einsum("kij,kj->ki", np.broadcast_to(jac, (len(means), 2, 2)), vel) if carry_velocity \
+            else vel.copy()
+        p = g @ covs @ g.T
+        return np.hstack([u / w[:, None], new_vel]), 0.5 * (p + p.transpose(0, 2, 1))
     # J_ik = (h_ik w - u_i h_2k) / w^2
     jac = (h[None, :2, :2] * w[:, None, None] - u[:, :, None] * h[None, 2, None, :2]) / (w**2)[:, None, None]
     g = np.zeros((len(means), 4, 4))

@@ -17,7 +17,6 @@ from wamival.config import Config, TrackConfig
 from wamival.track.imm import mix, mixture_log_likelihoods, mode_log_likelihoods, mode_probabilities
 from wamival.track.kalman import (
     carry_state,
-    carry_states,
     constant_velocity_model,
     mahalanobis,
     measurement_model,
@@ -98,7 +97,9 @@ def _brute_force_imm(means: np.ndarray, covs: np.ndarray, probs: np.ndarray, fut
     for path in itertools.product(*[[None, *range(len(fd))] for fd in future]):
         m, p, c, total = means, covs, probs, 0.0
         for fd, choice in zip(future, path, strict=True):
-            m, p = carry_states(m, p, fd.cur_from_prev, carry_velocity=cfg.carry_velocity)
+            m, p = (np.stack(x) for x in zip(*(carry_state(m[j], p[j], fd.cur_from_prev,
+                                                          carry_velocity=cfg.carry_velocity)
+                                              for j in range(n_modes)), strict=True))
             m, p, c = (a[0] for a in mix(m[None], p[None], c[None], transition=tracker.transition))
             m, p = (np.stack(x) for x in zip(*(predict(m[j], p[j], F=tracker.F, Q=tracker.Q[j])
                                               for j in range(n_modes)), strict=True))
