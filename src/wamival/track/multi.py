@@ -510,7 +510,8 @@ class MultiTargetTracker:
                 modal_log_l = None if modal_log_l is None else modal_log_l[order]
             parent = np.concatenate([np.arange(len(mm)), rows])
             total = acc[parent] + np.concatenate([miss, cost])
-            post_mean, post_cov, post_prob = self._update(mm[rows], mc[rows], prior[rows], xy[cols], modal_log_l)
+            post_mean, post_cov, post_prob = self._update(mm[rows], mc[rows], prior[rows], xy[cols],
+                                                          modal_log_l)
             modal_mean = np.concatenate([mm, post_mean])
             modal_cov = np.concatenate([mc, post_cov])
             mode_prob = np.concatenate([prior, post_prob])

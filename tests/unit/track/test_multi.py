@@ -38,7 +38,8 @@ def test_batched_steps_equal_the_single_state_functions(carry_velocity, projecti
     f, q = constant_velocity_model(1.0, 3.0)
     h, r = measurement_model(5.0)
     # an affine homography (last row 0 0 1) takes carry_states' one-Jacobian path
-    hom = np.eye(3) + np.array([[1e-3, -2e-3, 4.0], [2e-3, 1e-3, -3.0], [1e-6 * projective, -2e-6 * projective, 0]])
+    tilt = 1e-6 * projective
+    hom = np.eye(3) + np.array([[1e-3, -2e-3, 4.0], [2e-3, 1e-3, -3.0], [tilt, -2 * tilt, 0]])
     zs = means[:, :2] + rng.normal(0, 5, (7, 2))
     bm, bc = predict_states(means, covs, F=f, Q=q)
     um, uc = update_states(means, covs, zs, R=r)

@@ -135,7 +135,8 @@ def test_the_imm_continuation_is_the_cheapest_of_every_path(seed: int) -> None:
         centre, vel = rng.uniform(90, 110, 2), rng.normal(0, 3, 2)
         modal = [np.r_[centre + rng.normal(0, 1, 2), vel + rng.normal(0, 1, 2)] for _ in range(2)]
         means.append(np.stack(modal))
-        covs.append(np.stack([(a := rng.normal(0, 1, (4, 4))) @ a.T + np.eye(4) * (1 + 3 * j) for j in range(2)]))
+        roots = rng.normal(0, 1, (2, 4, 4))
+        covs.append(np.stack([a @ a.T + np.eye(4) * (1 + 3 * j) for j, a in enumerate(roots)]))
         probs.append(np.array([0.7, 0.3]) if seed % 2 else np.array([0.95, 0.05]))
     future = []
     for k in range(3):
