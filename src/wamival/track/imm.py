@@ -88,15 +88,25 @@ def mix(
         mixed = mixed + weight[:, i, :, None] * means[:, i, None]
         moment = moment + weight[:, i, :, None, None] * covs[:, i, None]
     spread = means[:, :, None, :] - mixed[:, None, :, :]  # [k, i, j, n] = x_i - x0_j
-    mixed_cov = moment + (weight[..., None, None] * spread[..., :, None] * spread[..., None, :]).sum(axis=1)
+    outer = weight[..., None, None] * spread[..., :, None] * spread[..., None, :]
+    spread_sum = outer[:, 0]
+    for i in range(1, means.shape[1]):  # the sum over i in order, as .sum(axis=1) takes it
+        spread_sum = spread_sum + outer[:, i]
+    mixed_cov = moment + spread_sum
     return mixed, 0.5 * (mixed_cov + mixed_cov.transpose(0, 1, 3, 2)), c
 
 
 def combine(means: np.ndarray, covs: np.ndarray, probs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The moment-matched Gaussian of each track's modes: means (K, 4) and covariances (K, 4, 4)."""
-    mean = np.einsum("km,kmn->kn", probs, means)
+    # the sums over the modes written out in order (einsum's "km,kmn->kn" and "km,kmij->kij" numbers)
+    mean = probs[:, 0, None] * means[:, 0]
+    for m in range(1, means.shape[1]):
+        mean = mean + probs[:, m, None] * means[:, m]
     spread = means - mean[:, None, :]
-    cov = np.einsum("km,kmij->kij", probs, covs + spread[..., :, None] * spread[..., None, :])
+    moment = covs + spread[..., :, None] * spread[..., None, :]
+    cov = probs[:, 0, None, None] * moment[:, 0]
+    for m in range(1, means.shape[1]):
+        cov = cov + probs[:, m, None, None] * moment[:, m]
     return mean, 0.5 * (cov + cov.transpose(0, 2, 1))
 
 

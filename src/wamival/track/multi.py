@@ -184,7 +184,7 @@ class _State:
 
 def gate_pairs(
     pred_mean: np.ndarray, pred_cov: np.ndarray, detections_xy: np.ndarray, *, R: np.ndarray, gate: float,
-    tree: cKDTree | None = None,
+    tree: cKDTree | None = None, sort: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every (track, detection) pair within the gate, with its Mahalanobis distance.
 
@@ -199,11 +199,13 @@ def gate_pairs(
         Keep the pairs with ``d < gate`` (strict, as Stone Soup's ``DistanceHypothesiser``).
     tree : cKDTree, optional
         A k-d tree over ``detections_xy`` (built when not given).
+    sort : bool
+        Sort the pairs (false: in the order the tree search found them, for a caller that needs no order).
 
     Returns
     -------
     rows, cols : ndarray of shape (P,), int64
-        Track and detection index of each pair, sorted by track then detection.
+        Track and detection index of each pair, sorted by track then detection (with ``sort``).
     distance : ndarray of shape (P,), float64
     """
     empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
@@ -227,8 +229,9 @@ def gate_pairs(
     rows, cols = np.concatenate(found_rows), np.concatenate(found_cols)
     if not len(rows):
         return empty
-    order = np.lexsort((cols, rows))
-    rows, cols = rows[order], cols[order]
+    if sort:
+        order = np.lexsort((cols, rows))
+        rows, cols = rows[order], cols[order]
     y = detections_xy[cols] - pred_mean[rows, :2]
     s_inv = inverse_2x2(s)[rows]
     d = np.sqrt(np.einsum("pi,pij,pj->p", y, s_inv, y))
@@ -362,7 +365,7 @@ class MultiTargetTracker:
 
     def _modal_gate_pairs(
         self, idx: np.ndarray, modal_mean: np.ndarray, modal_cov: np.ndarray, pred_mean: np.ndarray,
-        pred_cov: np.ndarray, xy: np.ndarray, tree: cKDTree,
+        pred_cov: np.ndarray, xy: np.ndarray, tree: cKDTree, sort: bool = True,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
         """The pairs of tracks ``idx`` inside the gate of each track's widest mode (largest ``|S|``; the
         manoeuvre mode but for a track just born), sorted by track then detection, with the
@@ -371,7 +374,7 @@ class MultiTargetTracker:
         s = innovation_covariances(modal_cov[idx].reshape(-1, 4, 4), R=self.R).reshape(len(idx), -1, 2, 2)
         widest = np.argmax(s[..., 0, 0] * s[..., 1, 1] - s[..., 0, 1] * s[..., 1, 0], axis=1)
         rows, cols, _ = gate_pairs(modal_mean[idx, widest], modal_cov[idx, widest], xy, R=self.R,
-                                   gate=self.config.multi_gate, tree=tree)
+                                   gate=self.config.multi_gate, tree=tree, sort=sort)
         if pred_mean is None:
             return rows, cols, None, s
         y = xy[cols] - pred_mean[idx[rows], :2]
@@ -424,21 +427,23 @@ class MultiTargetTracker:
         return modal_mean, modal_cov, mode_prior, pred_mean, pred_cov
 
     def _costs(self, idx: np.ndarray, modal_mean: np.ndarray, modal_cov: np.ndarray, mode_prior: np.ndarray,
-               pred_mean: np.ndarray, pred_cov: np.ndarray, xy: np.ndarray, tree: cKDTree | None
+               pred_mean: np.ndarray, pred_cov: np.ndarray, xy: np.ndarray, tree: cKDTree | None,
+               sort: bool = True,
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
         """The gated pairs of tracks ``idx`` (rows index ``idx``) with detections ``xy``, their
         Mahalanobis distances and costs, each track's cost of a miss (``multi_cost``), and with the
-        IMM's likelihood costs each pair's modal log-likelihoods (P, M) (None otherwise)."""
+        IMM's likelihood costs each pair's modal log-likelihoods (P, M) (None otherwise). ``sort``: the
+        pairs sorted by track then detection (false: in no order)."""
         cfg = self.config
         modal_s = None
         if tree is None:
             rows, cols, d = np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
         elif modal_mean.shape[1] > 1:
             rows, cols, d, modal_s = self._modal_gate_pairs(idx, modal_mean, modal_cov, pred_mean, pred_cov,
-                                                            xy, tree)
+                                                            xy, tree, sort)
         else:
             rows, cols, d = gate_pairs(pred_mean[idx], pred_cov[idx], xy, R=self.R, gate=cfg.multi_gate,
-                                       tree=tree)
+                                       tree=tree, sort=sort)
         if cfg.multi_cost == "distance":
             return rows, cols, d, d, np.full(len(idx), cfg.multi_gate), None
         if pred_cov is None:  # an IMM's likelihood costs need only its modes (the continuation)
@@ -495,9 +500,10 @@ class MultiTargetTracker:
         for k, fd in enumerate(future):
             xy, tree = self._positions(fd)
             mm, mc, prior, pm, pc = self._predict(modal_mean, modal_cov, mode_prob, fd, moments)
+            last = k == len(future) - 1  # the last frame takes the least cost: no order needed
             rows, cols, _, cost, miss, modal_log_l = self._costs(np.arange(len(mm)), mm, mc, prior, pm, pc,
-                                                                 xy, tree)
-            if k == len(future) - 1:
+                                                                 xy, tree, sort=not last)
+            if last:
                 # the least cost over every pair of a hypothesis is the least of its cheapest branches
                 parent = np.concatenate([np.arange(len(mm)), rows])
                 np.minimum.at(best, root[parent], acc[parent] + np.concatenate([miss, cost]))
