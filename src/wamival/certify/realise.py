@@ -46,7 +46,7 @@ from wamival.search.methods import beam_search
 from wamival.search.schedule import Action, Node, PerturbationCache, ScheduleEvaluator
 from wamival.track.kalman import mahalanobis_many, measurement_model, update
 from wamival.track.tracker import advance
-from wamival.types import FrameRecord, TrackStep
+from wamival.types import Detection, FrameDetections, FrameRecord, TrackStep
 from wamival.validate.adversary import Adversary, Strategy, WindowAttack, make_strategy
 from wamival.validate.replay import ReplayCache
 
@@ -214,7 +214,9 @@ class EffectAttack(Strategy):
 
     def outlook(self, step: TrackStep, z: np.ndarray | None, *, config: Config) -> float:
         """The largest distance to the clean track from ``step``'s frame on when the update there takes
-        ``z`` (None: coasts) and every later frame its clean detections."""
+        ``z`` (None: coasts) and every later frame its clean detections, except the later frames the
+        path names: there the path's choice alone (no detection for a coast, one at the choice's
+        location otherwise)."""
         tc = config.track
         h, r = measurement_model(tc.sigma_r)
         mean, cov = step.predicted_mean, step.predicted_covariance
@@ -226,9 +228,18 @@ class EffectAttack(Strategy):
         worst = 0.0
         for frame in sorted(f for f in clean if f >= step.frame):
             if cur.frame < frame and not cur.halted and frame in self.cache.detections:
-                cur = advance(cur, self.cache.detections[frame], tc)
+                cur = advance(cur, self._later(frame), tc)
             worst = max(worst, float(np.hypot(*(cur.mean[:2] - clean[frame]))))
         return worst
+
+    def _later(self, frame: int) -> FrameDetections:
+        """A later frame's detections in the outlook: the clean ones, or the path's choice there."""
+        fd = self.cache.detections[frame]
+        choice = None if self.choices is None else self.choices.get(frame)
+        if choice is None or choice.kind == "detection":
+            return fd
+        dets = () if choice.xy is None else (Detection(choice.xy[0], choice.xy[1], 1.0, "direct", 0),)
+        return FrameDetections(frame, dets, fd.cur_from_prev, fd.flags)
 
     # -- the window attacks that make an effect --------------------------------------------------
     @staticmethod

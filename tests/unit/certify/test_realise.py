@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from wamival.certify.lift import Choice
 from wamival.certify.realise import EffectAttack, Realiser
 from wamival.certify.run import RunCertifier
 from wamival.certify.window import WindowCertifier
@@ -106,6 +107,21 @@ def test_the_outlook_is_the_tracker_resumed_on_that_detection(tiny_replay):
         judged = max(float(np.hypot(*(a.mean[:2] - c.mean[:2])))
                      for a, c in zip(attacked.steps, clean.steps, strict=False) if c.frame >= frame)
         assert attack.outlook(step, z, config=t.config) == pytest.approx(judged, abs=1e-9)
+    # a path that coasts on the next frame: the outlook resumes with no detection there
+    later = frame + 1
+    path = EffectAttack(cache, target, {later: Choice(later, "coast")})
+    z = step.predicted_mean[:2] + 1.5
+    dets = dict(cache.detections)
+    fd = dets[frame]
+    dets[frame] = FrameDetections(frame, (Detection(float(z[0]), float(z[1]), 1.0, "direct", 0),),
+                                  fd.cur_from_prev, fd.flags)
+    dets[later] = FrameDetections(later, (), dets[later].cur_from_prev, dets[later].flags)
+    attacked, _ = resume_target(cache, target, dets, from_frame=frame, config=t.config)
+    assert next(st for st in attacked.steps if st.frame == later).coasted
+    judged = max(float(np.hypot(*(a.mean[:2] - c.mean[:2])))
+                 for a, c in zip(attacked.steps, clean.steps, strict=False) if c.frame >= frame)
+    assert path.outlook(step, z, config=t.config) == pytest.approx(judged, abs=1e-9)
+    assert judged != pytest.approx(attack.outlook(step, z, config=t.config), abs=1e-6)
 
 
 def test_a_coast_effect_suppresses_every_detection_inside_the_gate(tiny_replay):
