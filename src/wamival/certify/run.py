@@ -62,11 +62,17 @@ class RunCertifier:
     realise : bool
         Attack the frames of a run left unknown by the worst path of the enumeration and a schedule
         search (:mod:`wamival.certify.realise`); a replayed attack above E makes it violated.
+    box_split : int
+        An N_lp peak's box of possible locations enters the enumeration as ``box_split`` x
+        ``box_split`` sub-boxes (1: whole): the gate prunes the sub-boxes it cannot accept and each
+        branch carries a smaller deviation, so the bound tightens, at the cost of more paths.
     """
 
     def __init__(self, cache: ReplayCache, certifier: WindowCertifier, config: Config, *,
-                 max_branches: int = 20000, radii: bool = True, realise: bool = True) -> None:
+                 max_branches: int = 20000, radii: bool = True, realise: bool = True,
+                 box_split: int = 3) -> None:
         self.cache, self.certifier, self.config = cache, certifier, config
+        self.box_split = int(box_split)
         self.max_branches, self.radii = max_branches, radii
         self.realiser = Realiser(cache, certifier.models, config) if realise else None
         self._records: dict[int, FrameRecord] = {}
@@ -174,7 +180,7 @@ class RunCertifier:
                 lo = np.maximum(peak_lo, np.array([x0, y0]) - cfg.peak_margin_px)
                 hi = np.minimum(peak_hi, np.array([x0 + bw - 1, y0 + bh - 1]) + cfg.peak_margin_px)
                 if np.all(lo <= hi):
-                    out.append(PossibleDetection((lo + hi) / 2, (hi - lo) / 2, False, "lp", w, m))
+                    out += _split(lo, hi, self.box_split, w, m)
         return out
 
     # -- one run --------------------------------------------------------------------------------
@@ -273,6 +279,18 @@ class RunCertifier:
                         "lp", rec.lp_windows[index], goal, max_levels=levels, peak=int(peak))
                 out.append(entry)
         return out
+
+
+def _split(lo: np.ndarray, hi: np.ndarray, n: int, w: int, m: int) -> list[PossibleDetection]:
+    """The box [lo, hi] of an N_lp peak's locations as n x n sub-boxes covering it (their union is the
+    box, so the enumeration stays sound; the gate then prunes the sub-boxes it cannot accept)."""
+    xs, ys = np.linspace(lo[0], hi[0], n + 1), np.linspace(lo[1], hi[1], n + 1)
+    out = []
+    for i in range(n):
+        for j in range(n):
+            a, b = np.array([xs[i], ys[j]]), np.array([xs[i + 1], ys[j + 1]])
+            out.append(PossibleDetection((a + b) / 2, (b - a) / 2, False, "lp", w, m))
+    return out
 
 
 def _near(dets: list[PossibleDetection], pred: np.ndarray, reach: float) -> list[PossibleDetection]:

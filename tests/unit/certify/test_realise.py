@@ -75,10 +75,10 @@ def test_a_run_the_realiser_makes_violated_is_broken_by_its_replayed_windows(tin
 
 
 def test_a_path_no_attack_realises_leaves_the_run_unknown(tiny_replay, certifier):
-    """Target 11, Test(7, 1): the enumeration's worst path exceeds E, no attack found reaches it; the
+    """Target 11, Test(5, 1): the enumeration's worst path exceeds E, no attack found reaches it; the
     run stays unknown (an unreplayed path is never a violation)."""
     t = tiny_replay
-    record = _miss_run(t, 11, 7, 1)
+    record = _miss_run(t, 11, 5, 1)
     out = certifier.certify(record)
     notes = out.extra["certify"]
     assert notes["bound"] > E and "exceeds E" in notes["reason"]
