@@ -13,10 +13,12 @@ Usage::
     python tools/mutation.py lp --sample 120       # a seeded random sample of lp's mutants
     python tools/mutation.py --resume DIR          # after writing tests: rerun a kept copy's survivors
 
-Cost: mutmut runs each mutant in a fresh fork, so session fixtures are rebuilt per mutant; the
-``adversary`` and ``replay`` modules' tests need the tiny replay cache (a detector pass, ~8 s), which
-makes those two take hours on a 2-core machine, and ``lp`` runs LP searches per mutant; the other
-modules take 1-25 minutes each there.
+Cost: mutmut runs each mutant in a fresh fork, so session fixtures are rebuilt per mutant. The tests
+of ``adversary``, ``replay`` and others need the tiny replay cache (a detector pass, ~8 s): modules whose
+code does not build it load one kept cache (``REUSES_TINY_REPLAY``), and ``replay`` does too for every
+mutant outside the functions that write it (``WRITES_TINY_REPLAY``). On the shared 2-core machine at
+load 12 (session 4): engines' 590 mutants in 8 minutes, a sample of 300 of lp's in 4-16 minutes, 250
+of replay's in 9, kalman's 630 in 2, association and distance in seconds.
 
 The score is killed / (killed + survived + no tests + suspicious), timeouts counted as killed; a
 mutant no test reaches counts as a survivor. Which surviving mutants are equivalent is a human
@@ -26,8 +28,13 @@ run in it. The summary (JSON) goes to ``out/mutation/summary.json``.
 For the modules that take hours, ``--sample N`` tests a seeded uniform random sample of N of the
 module's mutants (the score is then an estimate; its 95 % Wilson interval is printed). ``--resume DIR``
 copies the current ``src/`` and ``tests/`` into a kept scratch copy and reruns only its survivors there
-(killed mutants stay killed when tests are added; mutmut resets the mutants of functions changed since,
-which ``--sample N`` then samples with the mutants a cut run left untested).
+(killed mutants stay killed when tests are added, even where mutmut 3.10 resets them because the test
+selection changed; mutmut resets the mutants of functions changed since, which ``--sample N`` then
+samples with the mutants a cut run left untested).
+
+Equivalent mutants are judged one by one: each pattern of ``EQUIVALENT`` names the changed line it
+matches and says why it cannot change behaviour; a pattern that matched lines by their shape alone (a
+dropped last argument) passed off mutants that did, and is gone.
 """
 
 from __future__ import annotations
