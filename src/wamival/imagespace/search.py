@@ -313,7 +313,7 @@ def search_image(
     """
     import dataclasses
 
-    from wamival.search.methods import run_search
+    from wamival.search.target import run_spec
 
     threat = ImageThreat(patch_px=DEFAULT_PATCH_PX if patch_px is None else patch_px)
     v = config.validate
@@ -330,15 +330,7 @@ def search_image(
         distance=spec.distance,
         same_location_px=v.same_location_px,
     )
-    result = run_search(
-        evaluator,
-        spec.steps,
-        spec.strategies,
-        method=spec.method,
-        max_frames=spec.max_frames,
-        threshold=spec.threshold,
-        beam_width=spec.beam_width,
-    )
+    result = run_spec(evaluator, spec)
     shown = result.best or next(
         (result.best_by_frames[m] for m in range(result.max_frames, 0, -1) if result.best_by_frames.get(m)),
         None,

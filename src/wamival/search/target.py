@@ -103,6 +103,20 @@ def parse_strategies(text: str | Sequence[str], option: str = "--strategies") ->
     return tuple(names)
 
 
+def run_spec(evaluator: ScheduleEvaluator, spec: SearchSpec) -> SearchResult:
+    """``spec``'s search (its method, steps, strategies, frame budget, threshold and beam width) run
+    on ``evaluator``, under the window or the image threat model alike."""
+    return run_search(
+        evaluator,
+        spec.steps,
+        spec.strategies,
+        method=spec.method,
+        max_frames=spec.max_frames,
+        threshold=spec.threshold,
+        beam_width=spec.beam_width,
+    )
+
+
 def check_spec(spec: SearchSpec, *, track_steps: int, attack_budget: float) -> None:
     """Refuse bad settings with one line naming the option and the fix (before any work)."""
     if not (math.isfinite(attack_budget) and 0 < attack_budget <= 1):
@@ -242,15 +256,7 @@ def search_target(
         spec.distance,
         same,
     )
-    result = run_search(
-        evaluator,
-        spec.steps,
-        spec.strategies,
-        method=spec.method,
-        max_frames=spec.max_frames,
-        threshold=spec.threshold,
-        beam_width=spec.beam_width,
-    )
+    result = run_spec(evaluator, spec)
     return result, evaluator
 
 
