@@ -115,7 +115,10 @@ def test_a_detector_prepares_both_networks_before_the_first_frame(precision: str
                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
     """Folding and reordering happen at construction, not inside the first frame that has windows."""
     if precision == "bf16" and not inference.cpu_has_bf16():
-        pytest.skip("this CPU has no native bfloat16")
+        # the error path (no skip, which CI=true would fail): the refusal comes at construction too
+        with pytest.raises(ValueError, match="neither AVX-512 BF16 nor AMX"):
+            Detector(Config().with_overrides(["cnn.precision=bf16", "cnn.device=cpu"]), _models())
+        return
     made = []
     prepare = InferenceNets._net
     monkeypatch.setattr(InferenceNets, "_net", lambda self, name: made.append(name) or prepare(self, name))
